@@ -1,0 +1,155 @@
+"""Run outputs (DESIGN section 7): summary.json, the per-frame record and figures.
+
+``OUT/summary.json``: ``P_ind``, ``P_form``, ``P_total``, ``frames``, ``per_robot``
+(each robot's RMS term of P_ind), ``per_pair`` (each pair's term of P_form),
+``bandwidth``, ``latency_ms``, ``rejected_messages``, ``config`` and more.
+``OUT/record.npz``: the arrays of :class:`formation.simulation.Record`.
+``OUT/frames.csv``: the same, one row per frame and robot (small runs only).
+``OUT/paths.png``, ``OUT/errors.png``: paths against references, errors over time.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+
+import numpy as np
+
+from . import indicators, topology
+from .scenario import Scenario, topology_label
+from .simulation import Record
+
+CSV_MAX_ROWS = 200_000
+PLOT_MAX_ROBOTS = 64
+RECORD_ARRAYS = ("t", "pose_true", "pose_meas", "valid", "ref", "xi", "cmd", "zeta")
+
+
+def bandwidth(sc: Scenario, published_msgs, published_bytes, link_msgs, link_bytes) -> dict:
+    """Bandwidth of the error exchange per second of experiment time (``l dt`` seconds)."""
+    T = sc.frames * sc.dt
+    links = [{"link": f"{j + 1}->{i + 1}", "msgs": int(n), "bytes": int(b), "bytes_per_s": float(b) / T}
+             for i, j, n, b in zip(sc.receivers, sc.senders, link_msgs, link_bytes)]
+    delivered = float(np.sum(link_bytes))
+    return {
+        "error_msgs_per_s": published_msgs / T,
+        "error_payload_bytes_per_s": published_bytes / T,
+        "error_delivered_bytes_per_s": delivered / T,
+        "error_delivered_msgs_per_s": float(np.sum(link_msgs)) / T,
+        "edges": len(links),
+        "experiment_time_s": T,
+        "per_link": links,
+    }
+
+
+def summarize(rec: Record, sc: Scenario, **extra) -> dict:
+    """The summary dict of a recorded run; ``extra`` keys are added as given."""
+    e = sc.cfg["experiment"]
+    pind, per_robot = indicators.p_ind(rec.xi)
+    pform, per_pair = indicators.p_form(rec.ref, rec.pose_meas[:, :, :2])
+    out = {
+        "P_ind": pind,
+        "P_form": pform,
+        "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
+        "frames": int(rec.t.shape[0]),
+        "robots": sc.m,
+        "frame_period": sc.dt,
+        "per_robot": [float(x) for x in per_robot],
+        "per_pair": {f"{i + 1}-{j + 1}": float(x)
+                     for (i, j), x in zip(zip(*np.triu_indices(sc.m, 1)), per_pair)} if sc.m <= 64 else None,
+        "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
+        "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes),
+        "latency_ms": None,
+        "rejected_messages": 0,
+        "config": sc.cfg,
+    }
+    out.update(extra)
+    return out
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def write_summary(out_dir, summary: dict):
+    os.makedirs(out_dir, exist_ok=True)
+    tmp = os.path.join(out_dir, "summary.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(_jsonable(summary), f, indent=2)
+        f.write("\n")
+    os.replace(tmp, os.path.join(out_dir, "summary.json"))
+
+
+def write_record(out_dir, rec: Record):
+    os.makedirs(out_dir, exist_ok=True)
+    np.savez(os.path.join(out_dir, "record.npz"), **{k: getattr(rec, k) for k in RECORD_ARRAYS})
+    l, m = rec.valid.shape
+    if l * m > CSV_MAX_ROWS:
+        return
+    with open(os.path.join(out_dir, "frames.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["k", "t", "robot", "x", "y", "theta", "x_meas", "y_meas", "theta_meas", "seen",
+                    "x_ref", "y_ref", "e_x", "e_y", "de_x", "de_y", "v", "omega", "zeta"])
+        for k in range(l):
+            for i in range(m):
+                w.writerow([k, repr(float(rec.t[k])), i + 1, *map(float, rec.pose_true[k, i]),
+                            *map(float, rec.pose_meas[k, i]), int(rec.valid[k, i]), *map(float, rec.ref[k, i]),
+                            *map(float, rec.xi[k, i]), *map(float, rec.cmd[k, i]), float(rec.zeta[k, i])])
+
+
+def write_figures(out_dir, rec: Record, title=""):
+    """paths.png and errors.png (first PLOT_MAX_ROBOTS robots)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = min(rec.valid.shape[1], PLOT_MAX_ROBOTS)
+    colors = plt.cm.viridis(np.linspace(0, 0.9, m))
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for i in range(m):
+        ax.plot(rec.ref[:, i, 0], rec.ref[:, i, 1], "--", color=colors[i], lw=0.8)
+        ax.plot(rec.pose_true[:, i, 0], rec.pose_true[:, i, 1], "-", color=colors[i], lw=1.2, label=f"robot {i + 1}")
+        ax.plot(*rec.pose_true[0, i, :2], "o", color=colors[i])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{title}: paths (solid) and references (dashed)")
+    if m <= 8:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "paths.png"), dpi=110)
+    plt.close(fig)
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for i in range(m):
+        axes[0].plot(rec.t, np.hypot(rec.xi[:, i, 0], rec.xi[:, i, 1]), color=colors[i], label=f"robot {i + 1}")
+        axes[1].plot(rec.t, np.hypot(rec.xi[:, i, 2], rec.xi[:, i, 3]), color=colors[i])
+    axes[0].set_ylabel("|e| [m]")
+    axes[1].set_ylabel("|e'| [m/s]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title(f"{title}: tracking errors")
+    if m <= 8:
+        axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "errors.png"), dpi=110)
+    plt.close(fig)
+
+
+def write_all(out_dir, rec: Record, summary: dict, figures=True):
+    write_record(out_dir, rec)
+    if figures:
+        write_figures(out_dir, rec, summary["config"]["experiment"]["name"])
+    write_summary(out_dir, summary)
+
+
+def host_info() -> dict:
+    return {"host": platform.node(), "pid": os.getpid()}

@@ -1,0 +1,207 @@
+"""The wire format: Zenoh keys and msgpack payloads, with validation.
+
+Keys (DESIGN section 8), ``<i>`` the 1-based robot id::
+
+    formation/<fleet>/robot/<i>/pose     tracker -> agent i      POSE
+    formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k)
+    formation/<fleet>/robot/<i>/cmd      agent i -> tracker      CMD    (v, omega)
+    formation/<fleet>/truth              tracker -> supervisor   TRUTH  true and measured poses
+    formation/<fleet>/config             supervisor queryable: the current run's resolved config
+    formation/<fleet>/run                supervisor -> all: prepare / start / end / abort
+    formation/<fleet>/perturb            supervisor -> tracker: perturbations to apply
+    formation/<fleet>/stats/<role>/<id>  participants -> supervisor: ready, counters, samples
+    formation/<fleet>/alive/<role>/<id>  liveliness tokens
+
+Every payload is a msgpack map with short keys. Data messages carry ``r``
+(run id), ``k`` (frame), ``i`` (robot id) and their values; ``ts`` is the
+sender's wall clock (s since the epoch) for latency figures. Decoders return
+the validated fields or raise :class:`Reject`, which receivers count and drop.
+"""
+from __future__ import annotations
+
+import math
+
+import msgpack
+
+MAX_PAYLOAD = 1 << 20          # bytes; larger payloads are rejected unread
+_packer = msgpack.Packer(use_bin_type=True)
+
+
+class Reject(ValueError):
+    """A received message that is malformed, non-finite, for another run/robot, or stale."""
+
+
+# ---------------------------------------------------------------- keys
+def root(fleet):
+    return f"formation/{fleet}"
+
+
+def pose_key(fleet, i):
+    return f"formation/{fleet}/robot/{i}/pose"
+
+
+def error_key(fleet, i):
+    return f"formation/{fleet}/robot/{i}/error"
+
+
+def cmd_key(fleet, i):
+    return f"formation/{fleet}/robot/{i}/cmd"
+
+
+def truth_key(fleet):
+    return f"formation/{fleet}/truth"
+
+
+def config_key(fleet):
+    return f"formation/{fleet}/config"
+
+
+def run_key(fleet):
+    return f"formation/{fleet}/run"
+
+
+def perturb_key(fleet):
+    return f"formation/{fleet}/perturb"
+
+
+def stats_key(fleet, role, ident):
+    return f"formation/{fleet}/stats/{role}/{ident}"
+
+
+def alive_key(fleet, role, ident):
+    return f"formation/{fleet}/alive/{role}/{ident}"
+
+
+def robot_of_key(key: str) -> int:
+    """The robot id in ``formation/<fleet>/robot/<i>/...`` (or -1)."""
+    parts = key.split("/")
+    try:
+        return int(parts[3]) if len(parts) >= 5 and parts[2] == "robot" else -1
+    except ValueError:
+        return -1
+
+
+# ---------------------------------------------------------------- encode
+def pack(obj) -> bytes:
+    return _packer.pack(obj)
+
+
+def encode_pose(run, k, i, pose, ok, ts):
+    return _packer.pack({"r": run, "k": k, "i": i, "p": [float(pose[0]), float(pose[1]), float(pose[2])],
+                         "ok": bool(ok), "ts": ts})
+
+
+def encode_error(run, k, i, xi, ts):
+    return _packer.pack({"r": run, "k": k, "i": i,
+                         "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
+
+
+def encode_cmd(run, k, i, v, w, ts):
+    return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(w), "ts": ts})
+
+
+def encode_truth(run, k, q, z, ok, ts):
+    """``q``/``z`` are ``(m, 3)`` arrays (true / measured), ``ok`` ``(m,)`` bools."""
+    return _packer.pack({"r": run, "k": k, "q": q.ravel().tolist(), "z": z.ravel().tolist(),
+                         "ok": [bool(b) for b in ok], "ts": ts})
+
+
+def error_size(run, k) -> int:
+    """Exact payload size (bytes) of an error message of frame k (floats are always float64)."""
+    return len(encode_error(run, k, 1, (0.0, 0.0, 0.0, 0.0), 0.0))
+
+
+# ---------------------------------------------------------------- decode
+def unpack(payload) -> dict:
+    """msgpack map from bytes, or Reject."""
+    if len(payload) > MAX_PAYLOAD:
+        raise Reject("oversized")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception:
+        raise Reject("malformed") from None
+    if not isinstance(obj, dict):
+        raise Reject("not a map")
+    return obj
+
+
+def _int(obj, key):
+    v = obj.get(key)
+    if type(v) is not int:
+        raise Reject(f"bad {key}")
+    return v
+
+
+def _float(obj, key):
+    v = obj.get(key)
+    if type(v) is float or type(v) is int:
+        if math.isfinite(v):
+            return float(v)
+        raise Reject(f"non-finite {key}")
+    raise Reject(f"bad {key}")
+
+
+def _floats(obj, key, n):
+    v = obj.get(key)
+    if type(v) is not list or len(v) != n:
+        raise Reject(f"bad {key}")
+    for x in v:
+        if not (type(x) is float or type(x) is int) or not math.isfinite(x):
+            raise Reject(f"non-finite {key}" if type(x) is float else f"bad {key}")
+    return v
+
+
+def _header(obj, run, robot):
+    if obj.get("r") != run:
+        raise Reject("other run")
+    k = _int(obj, "k")
+    if k < 0:
+        raise Reject("bad k")
+    if robot is not None and obj.get("i") != robot:
+        raise Reject("wrong robot")
+    return k
+
+
+def decode_pose(payload, run, robot):
+    """-> ``(k, [x, y, theta], ok, ts)``."""
+    obj = unpack(payload)
+    k = _header(obj, run, robot)
+    p = _floats(obj, "p", 3)
+    ok = obj.get("ok")
+    if type(ok) is not bool:
+        raise Reject("bad ok")
+    return k, p, ok, _float(obj, "ts")
+
+
+def decode_error(payload, run, robot):
+    """-> ``(k, [ex, ey, ex', ey'], ts)``."""
+    obj = unpack(payload)
+    k = _header(obj, run, robot)
+    return k, _floats(obj, "x", 4), _float(obj, "ts")
+
+
+def decode_cmd(payload, run, robot):
+    """-> ``(k, v, omega, ts)``."""
+    obj = unpack(payload)
+    k = _header(obj, run, robot)
+    return k, _float(obj, "v"), _float(obj, "w"), _float(obj, "ts")
+
+
+def decode_truth(payload, run, m):
+    """-> ``(k, q (3m list), z (3m list), ok (m list), ts)``."""
+    obj = unpack(payload)
+    k = _header(obj, run, None)
+    q = _floats(obj, "q", 3 * m)
+    z = _floats(obj, "z", 3 * m)
+    ok = obj.get("ok")
+    if type(ok) is not list or len(ok) != m or any(type(b) is not bool for b in ok):
+        raise Reject("bad ok")
+    return k, q, z, ok, _float(obj, "ts")
+
+
+def decode_control(payload) -> dict:
+    """Control-plane message (run, perturb, stats): a map with a string ``r``."""
+    obj = unpack(payload)
+    if not isinstance(obj.get("r"), str):
+        raise Reject("bad r")
+    return obj
