@@ -1,5 +1,119 @@
-"""Subcommands of the distributed runtime (filled in by the runtime)."""
+"""Subcommands of the distributed runtime, and their environment variables.
+
+Every flag may also come from the environment (the flag wins)::
+
+    --listen   FORMATION_LISTEN    router endpoints (comma-separated), default tcp/0.0.0.0:7447
+    --connect  FORMATION_CONNECT   endpoints to connect to (comma-separated), default tcp/127.0.0.1:7447
+    --fleet    FORMATION_FLEET     key namespace, default demo
+    --id       FORMATION_ID        the agent's robot id (1-based)
+    --config   FORMATION_CONFIG    the run (or sweep) configuration file
+    --out      FORMATION_OUT       output folder
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def _endpoints(text):
+    return [e.strip() for e in text.split(",") if e.strip()]
+
+
+def _env_list(name, default):
+    v = os.environ.get(name)
+    return _endpoints(v) if v else ([default] if default else [])
+
+
+class _Endpoints(argparse.Action):
+    """--connect/--listen may repeat, and each may hold a comma-separated list."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        cur = getattr(namespace, self.dest)
+        if cur is self.default:
+            cur = []
+        setattr(namespace, self.dest, cur + _endpoints(values))
+
+
+def _connect(p, default=DEFAULT_CONNECT, help_text="Zenoh endpoint(s) of the router"):
+    p.add_argument("--connect", action=_Endpoints, default=_env_list("FORMATION_CONNECT", default),
+                   metavar="ENDPOINT", help=f"{help_text} [FORMATION_CONNECT]")
+
+
+def _fleet(p):
+    p.add_argument("--fleet", default=os.environ.get("FORMATION_FLEET", "demo"),
+                   help="key namespace (formation/<fleet>/...) [FORMATION_FLEET, default demo]")
+
+
+def _required(p, flag, env, **kw):
+    val = os.environ.get(env)
+    p.add_argument(flag, default=kw.pop("type", str)(val) if val else None, required=val is None,
+                   help=kw.pop("help", "") + f" [{env}]", **kw)
+
+
+def _fleet_name(text):
+    import re
+    if not re.match(r"^[A-Za-z0-9_\-]+$", text):
+        raise argparse.ArgumentTypeError("letters, digits, '-' or '_' only")
+    return text
+
+
+def cmd_router(args):
+    from . import node
+    return node.run_router(args.listen, args.connect)
+
+
+def cmd_tracker(args):
+    from formation.tracker.process import main
+    return main(args)
+
+
+def cmd_agent(args):
+    from formation.agents.process import main
+    if args.id < 1:
+        raise SystemExit("formation agent: error: --id must be >= 1")
+    return main(args)
+
+
+def cmd_supervisor(args):
+    from formation.supervisor.process import main
+    return main(args)
+
+
+def cmd_run(args):
+    from . import launch
+    return launch.main(args)
 
 
 def add_parsers(sub):
-    return None
+    r = sub.add_parser("router", help="a Zenoh router (multicast scouting off)")
+    r.add_argument("--listen", action=_Endpoints, default=_env_list("FORMATION_LISTEN", DEFAULT_LISTEN),
+                   metavar="ENDPOINT", help=f"endpoint(s) to listen on [FORMATION_LISTEN, default {DEFAULT_LISTEN}]")
+    _connect(r, default=None, help_text="other routers to link to (several sites)")
+    r.set_defaults(func=cmd_router)
+
+    t = sub.add_parser("tracker", help="the lab: robot bodies and camera")
+    _connect(t)
+    _fleet(t)
+    t.set_defaults(func=cmd_tracker)
+
+    a = sub.add_parser("agent", help="one robot: compensator and coupled law")
+    _required(a, "--id", "FORMATION_ID", type=int, help="robot id, 1-based")
+    _connect(a)
+    _fleet(a)
+    a.set_defaults(func=cmd_agent)
+
+    s = sub.add_parser("supervisor", help="run an experiment (or a sweep) on the live system")
+    _required(s, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
+    _required(s, "--out", "FORMATION_OUT", help="output folder")
+    _connect(s)
+    s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
+                   help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")
+    s.set_defaults(func=cmd_supervisor)
+
+    n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
+    _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
+    _required(n, "--out", "FORMATION_OUT", help="output folder")
+    n.set_defaults(func=cmd_run)

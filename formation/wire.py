@@ -4,7 +4,8 @@ Keys (DESIGN section 8), ``<i>`` the 1-based robot id::
 
     formation/<fleet>/robot/<i>/pose     tracker -> agent i      POSE
     formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k)
-    formation/<fleet>/robot/<i>/cmd      agent i -> tracker      CMD    (v, omega)
+    formation/<fleet>/robot/<i>/cmd      agent i -> tracker      CMD    (v, omega), and for the
+                                                                 record the pose used and xi_i(k)
     formation/<fleet>/truth              tracker -> supervisor   TRUTH  true and measured poses
     formation/<fleet>/config             supervisor queryable: the current run's resolved config
     formation/<fleet>/run                supervisor -> all: prepare / start / end / abort
@@ -96,8 +97,11 @@ def encode_error(run, k, i, xi, ts):
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
-def encode_cmd(run, k, i, v, w, ts):
-    return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(w), "ts": ts})
+def encode_cmd(run, k, i, v, w, pose, xi, ts):
+    """Command of frame k, with the pose the agent used and its own xi(k) for the record."""
+    return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(w),
+                         "p": [float(pose[0]), float(pose[1]), float(pose[2])],
+                         "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
 def encode_truth(run, k, q, z, ok, ts):
@@ -181,10 +185,11 @@ def decode_error(payload, run, robot):
 
 
 def decode_cmd(payload, run, robot):
-    """-> ``(k, v, omega, ts)``."""
+    """-> ``(k, v, omega, pose3, xi4, ts)``."""
     obj = unpack(payload)
     k = _header(obj, run, robot)
-    return k, _float(obj, "v"), _float(obj, "w"), _float(obj, "ts")
+    return (k, _float(obj, "v"), _float(obj, "w"), _floats(obj, "p", 3), _floats(obj, "x", 4),
+            _float(obj, "ts"))
 
 
 def decode_truth(payload, run, m):

@@ -1,0 +1,142 @@
+"""One robot's guidance and controller for one run, free of any I/O.
+
+The agent process feeds it camera poses and neighbour errors; it answers with
+what to publish. It runs exactly the core functions the reference simulation
+runs, on a single row, so lockstep results equal ``formation reference``.
+
+Lockstep (DESIGN section 3): at frame k the error ``xi_i(k)`` is published at
+once, and the command waits until the wanted message of every neighbour (see
+:mod:`formation.exchange`) is in. Realtime: the command is computed at once
+from the newest neighbour errors held.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from formation import controller, exchange, unicycle
+from formation.scenario import Scenario
+
+BUFFER_MAX = 256      # frames buffered per neighbour before the oldest are dropped
+
+
+class RobotBrain:
+    def __init__(self, sc: Scenario, robot: int, realtime: bool):
+        self.sc = sc
+        self.i = robot                       # 0-based
+        self.realtime = realtime
+        self.nbrs = sc.in_neighbours(robot)  # increasing ids, as the reference sums them
+        c = sc.comm
+        self.share, self.delay, self.loss = c["share_every"], c["delay_frames"], c["loss"]
+        self.wmax, self.axle = sc.limits
+        _, rd0, _ = sc.reference.at(0.0)
+        self.zeta = controller.initial_zeta(rd0[robot:robot + 1])
+        self.est = None
+        self.last_cmd = (np.zeros(1), np.zeros(1))
+        self.next_k = 0                      # lockstep: the frame expected next
+        self.last_pose_k = -1
+        self.pending = None                  # (k, z (1,3), xi (1,4), rdd (1,2))
+        self.buf = {j: {} for j in self.nbrs}
+        self.used = {j: -1 for j in self.nbrs}
+        self.held = {j: None for j in self.nbrs}
+        self.link_msgs = {j: 0 for j in self.nbrs}
+        self.link_bytes = {j: 0 for j in self.nbrs}
+        self.lost_msgs = 0
+        self.dropped = 0
+
+    # ------------------------------------------------------------ inputs
+    def on_pose(self, k, p, ok):
+        """Camera pose of frame k. Returns ``(outputs, reject_reason)``.
+
+        Outputs are tuples ``("error", k, xi4)`` and ``("cmd", k, v, w, pose3, xi4)``.
+        """
+        if self.realtime:
+            if k <= self.last_pose_k:
+                return [], "stale"
+        elif k != self.next_k or self.pending is not None:
+            return [], "stale"
+        self.last_pose_k = k
+        sc = self.sc
+        z = np.array([p], dtype=float)
+        if not ok and self.est is not None:
+            z, _, _ = unicycle.step(self.est, self.last_cmd[0], self.last_cmd[1], sc.dt, self.wmax, self.axle)
+        self.est = z
+        r, rd, rdd = sc.reference.at(k * sc.dt)
+        i = self.i
+        xi = controller.tracking_error(z, self.zeta, r[i:i + 1], rd[i:i + 1])
+        out = []
+        if exchange.publishes(k, self.share):
+            out.append(("error", k, xi[0]))
+        self.pending = (k, z, xi, rdd[i:i + 1])
+        if self.realtime:
+            self._take_newest(k)
+        cmd = self._try_command()
+        if cmd:
+            out.append(cmd)
+        return out, None
+
+    def on_error(self, j, k, xi, size):
+        """Neighbour j's error of frame k (``size`` payload bytes). Returns ``(outputs, reject_reason)``."""
+        if j not in self.buf:
+            return [], "wrong robot"
+        if k <= self.used[j] or k in self.buf[j]:
+            return [], "stale"
+        buf = self.buf[j]
+        if len(buf) >= BUFFER_MAX:
+            del buf[min(buf)]
+            self.dropped += 1
+        buf[k] = (np.asarray(xi, dtype=float), size)
+        self.link_msgs[j] += 1
+        self.link_bytes[j] += size
+        if self.realtime:
+            return [], None
+        cmd = self._try_command()
+        return ([cmd] if cmd else []), None
+
+    # ------------------------------------------------------------ logic
+    def _consume(self, j, s):
+        x, size = self.buf[j].pop(s)
+        self.used[j] = s
+        for old in [f for f in self.buf[j] if f < s]:
+            del self.buf[j][old]
+        if exchange.lost(self.sc.seed, self.i, j, s, self.loss):
+            self.lost_msgs += 1
+            self.link_msgs[j] -= 1
+            self.link_bytes[j] -= size
+        else:
+            self.held[j] = x
+
+    def _take_newest(self, k):
+        limit = k - self.delay
+        for j in self.nbrs:
+            ready = [f for f in self.buf[j] if f <= limit]
+            if ready:
+                self._consume(j, max(ready))
+
+    def _try_command(self):
+        if self.pending is None:
+            return None
+        k, z, xi, rdd = self.pending
+        if not self.realtime:
+            s = exchange.wanted_frame(k, self.share, self.delay)
+            if s >= 0:
+                need = [j for j in self.nbrs if self.used[j] < s]
+                if any(s not in self.buf[j] for j in need):
+                    return None
+                for j in need:
+                    self._consume(j, s)
+        rows = [self.held[j] for j in self.nbrs if self.held[j] is not None]
+        csum = controller.coupling_sum(xi[0], rows)[None, :]
+        u = controller.coupled_input(xi, csum, rdd, self.sc.gains)
+        v, w, zeta_next = controller.compensator(u, z[:, 2], self.zeta, self.sc.dt)
+        self.zeta = zeta_next
+        self.last_cmd = (v, w)
+        self.pending = None
+        self.next_k = k + 1
+        return ("cmd", k, float(v[0]), float(w[0]), z[0], xi[0])
+
+    def waiting_for(self):
+        """Neighbours (0-based) whose message the pending lockstep frame still waits for."""
+        if self.pending is None or self.realtime:
+            return []
+        s = exchange.wanted_frame(self.pending[0], self.share, self.delay)
+        return [j for j in self.nbrs if s >= 0 and self.used[j] < s and s not in self.buf[j]]

@@ -1,0 +1,358 @@
+"""The supervisor process: runs experiments on the distributed system.
+
+Inputs:  ``stats/**`` (ready, perturb-ack, done, stats), ``alive/**`` (liveliness),
+         ``truth``, ``robot/*/cmd`` (the record).
+Outputs: ``run`` (prepare / start / end / abort), ``perturb``; queryable ``config``.
+
+One run: wait until the tracker and agents 1..m are alive; prepare (the
+resolved config travels in the message) until all are ready; hand the tracker
+the perturbations; start; record; end; collect every agent's counters; write
+``summary.json``, the record and the figures. The participants stay up for the
+next run.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+import uuid
+
+from formation import node, results, scenario, wire
+
+from .recorder import Recorder, percentiles
+
+WAIT_ALIVE = float(os.environ.get("FORMATION_WAIT_ALIVE", "60"))   # s for participants to show up
+PREPARE_TIMEOUT = 20.0       # s for every participant to acknowledge a run
+IDLE_TIMEOUT = 20.0          # s without progress before a lockstep run is declared dead
+RESEND = 0.5                 # s between repeats of an unacknowledged control message
+STATS_TIMEOUT = 5.0          # s to collect the agents' counters after a run
+
+
+class RunFailed(RuntimeError):
+    pass
+
+
+class Supervisor:
+    def __init__(self, session, fleet, log=None):
+        self.s = session
+        self.fleet = fleet
+        self.log = log or (lambda msg: print(f"formation supervisor: {msg}", file=sys.stderr, flush=True))
+        self.inbox = node.Inbox()
+        self.alive = set()
+        self.events = []
+        self.current = None                  # (run id, cfg) served on the config queryable
+        self.run = None
+        self.recorder = None
+        self.replies = {}                    # (role, id) -> {op: msg} for the current run
+        self.rejected = {}
+        self.run_pub = node.publisher(session, wire.run_key(fleet))
+        self.perturb_pub = node.publisher(session, wire.perturb_key(fleet))
+        root = wire.root(fleet)
+        self.subs = [self.inbox.subscribe(session, f"{root}/stats/**", "stats"),
+                     self.inbox.subscribe(session, wire.truth_key(fleet), "truth"),
+                     self.inbox.subscribe(session, f"{root}/robot/*/cmd", "cmd"),
+                     self.inbox.watch_liveliness(session, f"{root}/alive/**", "alive")]
+        self.queryable = session.declare_queryable(wire.config_key(fleet), self._serve_config)
+        self.t_run = None
+
+    def close(self):
+        node.close_quietly(*self.subs, self.queryable, self.run_pub, self.perturb_pub)
+
+    def _serve_config(self, query):
+        cur = self.current
+        query.reply(wire.config_key(self.fleet), wire.pack({"r": cur[0] if cur else "", "cfg": cur[1] if cur else None}))
+
+    def reject(self, why):
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+
+    # ------------------------------------------------------------ events
+    def pump(self, timeout):
+        """Handle one event (or none within timeout); returns the event tag."""
+        ev = self.inbox.get(timeout)
+        if ev is None:
+            return None
+        tag, key, payload = ev
+        if tag == "signal":
+            raise KeyboardInterrupt
+        if tag == "alive":
+            who = tuple(key.split("/")[-2:])
+            ident = (who[0], int(who[1])) if who[1].isdigit() else who
+            t = None if self.t_run is None else round(time.perf_counter() - self.t_run, 3)
+            if payload:
+                self.alive.add(ident)
+            else:
+                self.alive.discard(ident)
+                if self.run is not None:
+                    self.events.append({"wall_s": t, "event": f"{ident[0]} {ident[1]} lost (liveliness token gone)"})
+            return "alive"
+        if self.run is None:
+            return tag
+        if tag == "stats":
+            try:
+                msg = wire.decode_control(payload)
+            except wire.Reject as r:
+                self.reject(str(r))
+                return tag
+            if msg["r"] != self.run:
+                return tag
+            who = (msg.get("role"), msg.get("id"))
+            self.replies.setdefault(who, {})[msg.get("op")] = msg
+        elif tag == "truth":
+            try:
+                k, q, z, ok, _ts = wire.decode_truth(payload, self.run, self.recorder.sc.m)
+            except wire.Reject as r:
+                self.reject(str(r))
+                return tag
+            why = self.recorder.on_truth(k, q, z, ok)
+            if why:
+                self.reject(why)
+        elif tag == "cmd":
+            robot = wire.robot_of_key(key)
+            if not 1 <= robot <= self.recorder.sc.m:
+                self.reject("wrong robot")
+                return tag
+            try:
+                k, v, w, p, x, _ts = wire.decode_cmd(payload, self.run, robot)
+            except wire.Reject as r:
+                self.reject(str(r))
+                return tag
+            why = self.recorder.on_cmd(robot - 1, k, v, w, p, x)
+            if why:
+                self.reject(why)
+        return tag
+
+    def _wait(self, done, timeout, what, resend=None):
+        """Pump events until ``done()`` or timeout (RunFailed naming ``what()``)."""
+        t_end = time.perf_counter() + timeout
+        t_resend = time.perf_counter()
+        t_say = time.perf_counter() + 5.0
+        while not done():
+            now = time.perf_counter()
+            if now > t_end:
+                raise RunFailed(f"timed out after {timeout:g} s waiting for {what()}")
+            if resend is not None and now >= t_resend:
+                resend()
+                t_resend = now + RESEND
+            if now >= t_say:
+                self.log(f"still waiting for {what()}")
+                t_say = now + 5.0
+            self.pump(min(0.1, max(t_end - now, 0.0)))
+
+    def _missing(self, needed, op):
+        return [w for w in needed if op not in self.replies.get(w, {})]
+
+    @staticmethod
+    def _names(who):
+        return ", ".join(f"{r} {i}" for r, i in who) or "nobody"
+
+    def _check_errors(self, needed):
+        bad = [m["why"] for w in needed for op, m in self.replies.get(w, {}).items() if op == "error"]
+        if bad:
+            raise RunFailed("; ".join(bad))
+
+    # ------------------------------------------------------------ one run
+    def run_config(self, cfg, out_dir, wait_alive=WAIT_ALIVE):
+        """Run one resolved config on the live system; writes out_dir; returns the summary."""
+        sc = scenario.build(cfg)
+        m = sc.m
+        realtime = cfg["experiment"]["mode"] == "realtime"
+        needed = [("tracker", 0)] + [("agent", i) for i in range(1, m + 1)]
+        absent = lambda: self._names([w for w in needed if w not in self.alive])  # noqa: E731
+        self._wait(lambda: all(w in self.alive for w in needed), wait_alive, absent)
+
+        run = uuid.uuid4().hex[:8]
+        self.run, self.current, self.replies, self.rejected, self.events = run, (run, cfg), {}, {}, []
+        self.recorder = Recorder(sc)
+        t_wall = time.perf_counter()
+        error = None
+        tracker_done = {}
+        try:
+            prepare = wire.pack({"r": run, "op": "prepare", "cfg": cfg})
+            self._wait(lambda: not self._missing(needed, "ready") or self._has_error(needed), PREPARE_TIMEOUT,
+                       lambda: "ready from " + self._names(self._missing(needed, "ready")),
+                       resend=lambda: self.run_pub.put(prepare))
+            self._check_errors(needed)
+            seq = uuid.uuid4().hex[:6]
+            perturb = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": cfg["perturbation"]})
+            self._wait(lambda: "perturb-ack" in self.replies.get(("tracker", 0), {}) or
+                       "perturb-error" in self.replies.get(("tracker", 0), {}), PREPARE_TIMEOUT,
+                       lambda: "the tracker to take the perturbations", resend=lambda: self.perturb_pub.put(perturb))
+            if "perturb-error" in self.replies[("tracker", 0)]:
+                raise RunFailed("tracker refused the perturbations: " + self.replies[("tracker", 0)]["perturb-error"]["why"])
+            time.sleep(0.05)                 # let subscriptions settle everywhere before frame 0
+            self.t_run = time.perf_counter()
+            self.run_pub.put(wire.pack({"r": run, "op": "start"}))
+            tracker_done = self._record(sc, needed, realtime)
+            if tracker_done.get("error"):
+                error = tracker_done["error"]
+        except RunFailed as exc:
+            error = str(exc)
+            self.run_pub.put(wire.pack({"r": run, "op": "abort", "why": error}))
+        wall = time.perf_counter() - (self.t_run or t_wall)
+
+        # end of run: collect every agent's counters (what is there within the timeout)
+        self.run_pub.put(wire.pack({"r": run, "op": "end"}))
+        agents = [w for w in needed if w[0] == "agent"]
+        try:
+            self._wait(lambda: not self._missing([a for a in agents if a in self.alive], "stats"),
+                       STATS_TIMEOUT, lambda: "counters from " + self._names(self._missing(agents, "stats")))
+        except RunFailed as exc:
+            self.events.append({"wall_s": None, "event": str(exc)})
+        summary = self._summary(sc, needed, tracker_done, error, wall, time.perf_counter() - t_wall)
+        results.write_all(out_dir, self.recorder.rec, summary)
+        self.run, self.recorder, self.t_run = None, None, None
+        return summary
+
+    def _has_error(self, needed):
+        return any("error" in self.replies.get(w, {}) for w in needed)
+
+    def _record(self, sc, needed, realtime):
+        """Pump until the tracker reports done (and, in lockstep, every command is in)."""
+        rec = self.recorder
+        t_end = time.perf_counter() + (sc.frames * sc.dt + 15.0 if realtime else float("inf"))
+        last_progress = (time.perf_counter(), -1)
+        while True:
+            done = self.replies.get(("tracker", 0), {}).get("done")
+            if done is not None:
+                break
+            now = time.perf_counter()
+            if now > t_end:
+                raise RunFailed("the tracker did not finish the realtime run in time")
+            lost = [w for w in needed if w not in self.alive]
+            if lost and not realtime:
+                raise RunFailed(f"{self._names(lost)} lost during a lockstep run (liveliness token gone)")
+            if not lost and self._has_error(needed):
+                self._check_errors(needed)
+            n = int(rec.have_truth.sum())
+            if n != last_progress[1]:
+                last_progress = (now, n)
+            elif now - last_progress[0] > IDLE_TIMEOUT:
+                raise RunFailed(f"no progress for {IDLE_TIMEOUT:g} s at frame {n}")
+            self.pump(0.2)
+        # drain what is still in flight
+        t_drain = time.perf_counter() + (0.5 if realtime else 5.0)
+        while time.perf_counter() < t_drain and not rec.complete():
+            self.pump(0.05)
+        t_quiet = time.perf_counter() + 0.05
+        while time.perf_counter() < t_quiet:
+            if self.pump(0.02) is None:
+                break
+        return done
+
+    def _summary(self, sc, needed, done, error, wall, total):
+        agent_stats = {w[1]: self.replies.get(w, {}).get("stats", {}) for w in needed if w[0] == "agent"}
+        rejected = dict(self.rejected)
+        by_who = {"supervisor": dict(self.rejected)}
+        for w in needed:
+            got = (self.replies.get(w, {}).get("stats") if w[0] == "agent" else done) or {}
+            counts = got.get("rejected") or {}
+            by_who[f"{w[0]} {w[1]}"] = counts
+            for why, n in counts.items():
+                rejected[why] = rejected.get(why, 0) + n
+        processes = [{k: self.replies[w]["ready"][k] for k in ("role", "id", "pid", "host")}
+                     for w in needed if "ready" in self.replies.get(w, {})]
+        processes.append(node.identity("supervisor", 0))
+        lat_err = [x for s in agent_stats.values() for x in s.get("lat_err_ms", [])]
+        ind = self.recorder.indicators()
+        out = dict(ind)
+        out.update({
+            "frames": sc.frames,
+            "robots": sc.m,
+            "frame_period": sc.dt,
+            "mode": sc.cfg["experiment"]["mode"],
+            "run_id": self.run,
+            "error": error,
+            "topology": {"label": scenario.topology_label(sc.cfg), "edges": [f"{j + 1}->{i + 1}"
+                         for i, j in zip(sc.receivers, sc.senders)]},
+            "bandwidth": self.recorder.bandwidth(agent_stats),
+            "latency_ms": {"pose_to_command": percentiles(done.get("lat_cmd_ms")),
+                           "error_delivery": percentiles(lat_err)},
+            "rejected_messages": int(sum(rejected.values())),
+            "rejected_by_reason": rejected,
+            "rejected_by_process": by_who,
+            "lost_messages": int(sum(s.get("lost", 0) for s in agent_stats.values())),
+            "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
+                                                  "perturbations_applied", "loop_wall_s") if k in done},
+            "events": self.events,
+            "processes": processes,
+            "wall_time_s": wall,
+            "total_time_s": total,
+            "frames_per_s": sc.frames / wall if wall > 0 else None,
+            "config": sc.cfg,
+        })
+        return out
+
+
+def main(args):
+    from formation import config as config_mod
+    from formation.cli import print_indicators
+
+    raw = config_mod.parse_text(open(args.config, "rb").read().decode("utf-8"), args.config) \
+        if os.path.exists(args.config) else None
+    if raw is None:
+        raise config_mod.ConfigError(f"{args.config}: cannot read: no such file")
+    if "sweep" in raw:
+        from formation import sweep
+        base, specs = sweep.load_sweep(args.config)
+        fleet = base["experiment"]["fleet"]
+    else:
+        cfg = config_mod.resolve(raw)
+        fleet = cfg["experiment"]["fleet"]
+    session = node.open_session(connect=args.connect)
+    sup = None
+    try:
+        sup = Supervisor(session, fleet)
+        sup.inbox.on_signals()
+        if "sweep" not in raw:
+            sup.log(f"run {cfg['experiment']['name']!r}: {scenario.frame_count(cfg)} frames, "
+                    f"{cfg['trajectory']['robots']} robots, {cfg['experiment']['mode']}")
+            summary = sup.run_config(cfg, args.out, wait_alive=args.wait)
+            print_indicators(summary)
+            _print_run_facts(summary)
+            if summary["error"]:
+                print(f"formation supervisor: run failed: {summary['error']}", file=sys.stderr)
+                return 1
+            return 0
+        return run_sweep_specs(sup, base, specs, args.out, args.wait)
+    except RunFailed as exc:
+        print(f"formation supervisor: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if sup is not None:
+            sup.close()
+        session.close()
+
+
+def _print_run_facts(summary):
+    lat = summary["latency_ms"]
+    fps = summary.get("frames_per_s")
+    print(f"wall {summary['wall_time_s']:.2f} s" + (f", {fps:.0f} frames/s" if fps else "")
+          + f", rejected {summary['rejected_messages']} message(s)")
+    for name in ("pose_to_command", "error_delivery"):
+        p = lat.get(name)
+        if p:
+            print(f"latency {name.replace('_', ' ')}: p50 {p['p50']:.2f} ms, p90 {p['p90']:.2f} ms, "
+                  f"p99 {p['p99']:.2f} ms, max {p['max']:.2f} ms (n={p['n']})")
+    for ev in summary.get("events") or []:
+        print(f"event: {ev['event']}")
+
+
+def run_sweep_specs(sup, base, specs, out_dir, wait):
+    from formation import sweep
+    rows, dirs = [], []
+    bar = sweep.ProgressBar(len(specs))
+    failed = 0
+    for n, spec in enumerate(specs):
+        d = os.path.join(out_dir, "runs", spec.name)
+        summary = sup.run_config(spec.cfg, d, wait_alive=wait)
+        if summary["error"]:
+            failed += 1
+            sup.log(f"run {spec.name} failed: {summary['error']}")
+        rows.append(sweep.row(spec, summary))
+        dirs.append(d)
+        bar.update(n + 1, spec.name)
+    bar.close()
+    sweep.write_outputs(out_dir, rows, dirs)
+    print(sweep.format_table(rows))
+    return 1 if failed else 0
+

@@ -1,0 +1,286 @@
+"""The tracker process: the lab. A loop over events around :class:`Lab`.
+
+Inputs:  ``formation/<fleet>/run``, ``perturb``, ``robot/*/cmd``.
+Outputs: ``robot/<i>/pose`` for every robot, ``truth``, ``stats/tracker/0``;
+         liveliness token ``alive/tracker/0``.
+
+Lockstep: publish frame k, wait (with a timeout) for the command of frame k
+from every robot, step the bodies, next frame. Realtime: frames on the wall
+clock, never waiting; each command acts from its arrival.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+from formation import config, node, scenario, wire
+from formation.config import ConfigError
+
+from .lab import Lab, perturbations_from
+
+LOCKSTEP_TIMEOUT = float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0"))   # s per frame
+START_LEAD = 0.2            # s between "start" and frame 0 in realtime
+SAMPLES_MAX = 200_000
+
+
+class Stop(Exception):
+    """The run ends early: abort from the supervisor or a signal."""
+
+
+class Tracker:
+    def __init__(self, session, fleet):
+        self.s = session
+        self.fleet = fleet
+        self.inbox = node.Inbox()
+        self.run = None
+        self.sc = None
+        self.lab = None
+        self.quit = False
+        self.pose_pubs = []
+        self.truth_pub = node.publisher(session, wire.truth_key(fleet))
+        self.stats_pub = node.publisher(session, wire.stats_key(fleet, "tracker", 0))
+        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run"),
+                     self.inbox.subscribe(session, wire.perturb_key(fleet), "perturb"),
+                     self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd")]
+        self.token = session.liveliness().declare_token(wire.alive_key(fleet, "tracker", 0))
+        self.rejected = {}
+
+    def reject(self, why):
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+
+    def send(self, op, **fields):
+        self.stats_pub.put(wire.pack({"r": self.run, "op": op, **node.identity("tracker", 0), **fields}))
+
+    # ------------------------------------------------------------ control plane
+    def prepare(self, run, cfg):
+        self.run, self.sc, self.lab = run, None, None
+        self.rejected = {}
+        try:
+            if not isinstance(cfg, dict):
+                raise ConfigError("prepare message carries no configuration")
+            self.sc = scenario.build(config.with_overrides(cfg))
+        except (ConfigError, KeyError, TypeError, ValueError) as exc:
+            self.send("error", why=f"tracker: bad configuration: {exc}")
+            return
+        self.lab = Lab(self.sc)
+        self.lab.perturbations = []         # the supervisor hands them over on /perturb
+        m = self.sc.m
+        if len(self.pose_pubs) < m:
+            self.pose_pubs += [node.publisher(self.s, wire.pose_key(self.fleet, i + 1))
+                               for i in range(len(self.pose_pubs), m)]
+        self.send("ready")
+
+    def control(self, tag, payload, running):
+        """Handle a control-plane event; returns the start message when a run should begin."""
+        try:
+            msg = wire.decode_control(payload)
+        except wire.Reject as r:
+            self.reject(str(r))
+            return None
+        op, run = msg.get("op"), msg["r"]
+        if tag == "perturb":
+            if run != self.run or self.lab is None:
+                self.reject("other run")
+                return None
+            try:
+                items = perturbations_from(msg.get("list") or [], self.sc)
+            except (KeyError, TypeError, ValueError) as exc:
+                self.reject("bad perturbation")
+                self.send("perturb-error", why=str(exc))
+                return None
+            self.lab.perturbations = sorted(self.lab.perturbations + items, key=lambda p: p.frame)
+            self.send("perturb-ack", n=len(items), seq=msg.get("seq"))
+            return None
+        if op == "prepare":
+            if running:
+                self.reject("busy")
+            elif run != self.run or self.lab is None:
+                self.prepare(run, msg.get("cfg"))
+            else:
+                self.send("ready")
+        elif run != self.run:
+            self.reject("other run")
+        elif op == "start" and not running and self.lab is not None:
+            return msg
+        elif op == "abort" and running:
+            raise Stop(msg.get("why", "aborted by the supervisor"))
+        return None
+
+    # ------------------------------------------------------------ frames
+    def publish_frame(self, k, q, z, ok):
+        ts = time.time()
+        run = self.run
+        pubs = self.pose_pubs
+        for i in range(self.sc.m):
+            pubs[i].put(wire.encode_pose(run, k, i + 1, z[i], ok[i], ts))
+        self.truth_pub.put(wire.encode_truth(run, k, q, z, ok, ts))
+
+    def decode_cmd(self, key, payload):
+        robot = wire.robot_of_key(key)
+        if not 1 <= robot <= self.sc.m:
+            self.reject("wrong robot")
+            return None
+        try:
+            k, v, w, _p, _x, _ts = wire.decode_cmd(payload, self.run, robot)
+        except wire.Reject as r:
+            self.reject(str(r))
+            return None
+        return robot - 1, k, v, w
+
+    def handle(self, ev, running=True):
+        """Non-command events during a run; raises Stop on abort or signal."""
+        tag, _key, payload = ev
+        if tag == "signal":
+            self.quit = True
+            raise Stop(f"tracker stopped by {_key}")
+        self.control(tag, payload, running)
+
+    def run_lockstep(self):
+        sc, lab = self.sc, self.lab
+        m = sc.m
+        lat = []
+        v, w = np.zeros(m), np.zeros(m)
+        have = np.zeros(m, bool)
+        get = self.inbox.get
+        t_start = time.perf_counter()
+        for k in range(sc.frames):
+            q, z, ok = lab.frame(k)
+            self.publish_frame(k, q, z, ok)
+            t_pub = time.perf_counter()
+            have[:] = False
+            n = 0
+            deadline = t_pub + LOCKSTEP_TIMEOUT
+            while n < m:
+                ev = get(deadline - time.perf_counter())
+                if ev is None:
+                    missing = [i + 1 for i in range(m) if not have[i]]
+                    return {"error": f"lockstep timeout: no command for frame {k} within {LOCKSTEP_TIMEOUT:g} s "
+                                     f"from robot(s) {missing}", "frames_done": k,
+                            "missing_robots": missing, "lat_cmd_ms": lat}
+                if ev[0] != "cmd":
+                    self.handle(ev)
+                    continue
+                c = self.decode_cmd(ev[1], ev[2])
+                if c is None:
+                    continue
+                i, kc, vi, wi = c
+                if kc != k or have[i]:
+                    self.reject("stale")
+                    continue
+                have[i] = True
+                v[i], w[i] = vi, wi
+                n += 1
+                if len(lat) < SAMPLES_MAX:
+                    lat.append(1000.0 * (time.perf_counter() - t_pub))
+            lab.step(v, w)
+        wall = time.perf_counter() - t_start
+        return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "loop_wall_s": wall}
+
+    def run_realtime(self):
+        sc, lab = self.sc, self.lab
+        dt, m = sc.dt, sc.m
+        lat = []
+        t_pub = {}
+        late = 0
+        missing_cmds = 0
+        got = np.zeros(m, bool)
+        applied_k = np.full(m, -1)
+        get = self.inbox.get
+        t0 = time.perf_counter() + START_LEAD
+        last_k = -1
+
+        def on_cmd(ev, now):
+            c = self.decode_cmd(ev[1], ev[2])
+            if c is None:
+                return
+            i, kc, vi, wi = c
+            if kc > last_k or kc <= applied_k[i]:
+                self.reject("stale")
+                return
+            applied_k[i] = kc
+            lab.command(i, vi, wi, now - t0)
+            if kc == last_k:
+                got[i] = True
+            sent = t_pub.get(kc)
+            if sent is not None and len(lat) < SAMPLES_MAX:
+                lat.append(1000.0 * (now - sent))
+
+        for k in range(sc.frames + 1):       # the extra turn collects the last frame's commands
+            deadline = t0 + k * dt
+            while True:
+                now = time.perf_counter()
+                if now >= deadline:
+                    break
+                ev = get(deadline - now)
+                if ev is None:
+                    continue
+                if ev[0] == "cmd":
+                    on_cmd(ev, time.perf_counter())
+                else:
+                    self.handle(ev)
+            if k == sc.frames:
+                break
+            if time.perf_counter() - deadline > dt:
+                late += 1
+            if last_k >= 0:
+                missing_cmds += int(m - got.sum())
+            got[:] = False
+            lab.advance(k * dt)
+            q, z, ok = lab.frame(k)
+            t_pub[k] = time.perf_counter()
+            t_pub.pop(k - 30, None)
+            last_k = k
+            self.publish_frame(k, q, z, ok)
+        missing_cmds += int(m - got.sum())
+        return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "late_frames": late,
+                "missing_cmds": missing_cmds, "watchdog_stops": lab.watchdog_stops,
+                "loop_wall_s": time.perf_counter() - t0}
+
+    def run_frames(self):
+        try:
+            if self.sc.cfg["experiment"]["mode"] == "realtime":
+                result = self.run_realtime()
+            else:
+                result = self.run_lockstep()
+        except Stop as stop:
+            result = {"error": str(stop), "frames_done": None, "lat_cmd_ms": []}
+        result["perturbations_applied"] = self.lab.applied
+        result["rejected"] = self.rejected
+        self.send("done", **result)
+        self.lab = None
+
+    def loop(self):
+        self.inbox.on_signals()
+        while not self.quit:
+            ev = self.inbox.get(1.0)
+            if ev is None:
+                continue
+            tag = ev[0]
+            if tag == "signal":
+                break
+            if tag == "cmd":
+                self.reject("no run")
+                continue
+            if self.control(tag, ev[2], running=False) is not None:
+                self.run_frames()
+        return 0
+
+    def close(self):
+        node.close_quietly(*self.subs, *self.pose_pubs, self.truth_pub, self.stats_pub, self.token)
+
+
+def main(args):
+    session = node.open_session(connect=args.connect)
+    tracker = None
+    try:
+        tracker = Tracker(session, args.fleet)
+        print(f"formation tracker: fleet {args.fleet!r}, connected to {', '.join(args.connect)}",
+              file=sys.stderr, flush=True)
+        return tracker.loop()
+    finally:
+        if tracker is not None:
+            tracker.close()
+        session.close()
