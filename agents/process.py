@@ -27,7 +27,6 @@ class Agent:
         self.run = None
         self.brain = None
         self.err_subs = []
-        self.cfg_error = None
         self.err_pub = node.publisher(session, wire.error_key(fleet, robot_id))
         self.cmd_pub = node.publisher(session, wire.cmd_key(fleet, robot_id))
         self.stats_pub = node.publisher(session, wire.stats_key(fleet, "agent", robot_id))
@@ -56,7 +55,8 @@ class Agent:
         if op == "prepare":
             if run != self.run:
                 self.prepare(run, msg.get("cfg"))
-            self.ack(run)
+            elif self.brain is not None:
+                self.ack(run, None)
         elif run != self.run:
             if op not in ("end", "abort"):
                 self.reject("other run")
@@ -67,31 +67,30 @@ class Agent:
             self.teardown()
 
     def prepare(self, run, cfg):
-        self.teardown()
-        self._reset_counters()
-        self.run = run
+        """Take part in a new run. A bad configuration is refused and leaves any current run alone."""
         try:
             if not isinstance(cfg, dict):
                 raise ConfigError("prepare message carries no configuration")
             cfg = config.with_overrides(cfg)
             sc = scenario.build(cfg)
-        except (ConfigError, KeyError, TypeError, ValueError) as exc:
-            self.cfg_error = f"agent {self.id}: bad configuration: {exc}"
+        except (ConfigError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            self.reject("bad config")
+            self.ack(run, f"agent {self.id}: bad configuration: {exc}")
             return
-        self.cfg_error = None
+        self.teardown()
+        self._reset_counters()
         if self.id > sc.m:
-            self.run = None                 # not part of this run
-            return
+            return                          # not part of this run
+        self.run = run
         self.brain = RobotBrain(sc, self.id - 1, cfg["experiment"]["mode"] == "realtime")
         for j in self.brain.nbrs:           # only the robots this one receives from
             self.err_subs.append(self.inbox.subscribe(self.s, wire.error_key(self.fleet, j + 1), j))
+        self.ack(run, None)
 
-    def ack(self, run):
-        if self.run != run and self.cfg_error is None:
-            return                          # not in this run
-        msg = {"r": run, "op": "ready" if self.cfg_error is None else "error", **node.identity("agent", self.id)}
-        if self.cfg_error:
-            msg["why"] = self.cfg_error
+    def ack(self, run, error):
+        msg = {"r": run, "op": "ready" if error is None else "error", **node.identity("agent", self.id)}
+        if error:
+            msg["why"] = error
         self.stats_pub.put(wire.pack(msg))
 
     def teardown(self):
@@ -108,7 +107,7 @@ class Agent:
             "r": self.run, "op": "stats", **node.identity("agent", self.id),
             "published_msgs": self.published_msgs, "published_bytes": self.published_bytes,
             "links": [[j + 1, b.link_msgs[j], b.link_bytes[j]] for j in b.nbrs],
-            "lost": b.lost_msgs, "dropped": b.dropped, "rejected": self.rejected,
+            "lost": b.lost_msgs, "rejected": self.rejected,
             "frames": b.next_k if not b.realtime else b.last_pose_k + 1,
             "lat_err_ms": self.lat_err,
         }))

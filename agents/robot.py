@@ -16,7 +16,7 @@ import numpy as np
 from formation import controller, exchange, unicycle
 from formation.scenario import Scenario
 
-BUFFER_MAX = 256      # frames buffered per neighbour before the oldest are dropped
+HORIZON = 64          # neighbour frames further ahead than this are rejected as "future"
 
 
 class RobotBrain:
@@ -41,7 +41,6 @@ class RobotBrain:
         self.link_msgs = {j: 0 for j in self.nbrs}
         self.link_bytes = {j: 0 for j in self.nbrs}
         self.lost_msgs = 0
-        self.dropped = 0
 
     # ------------------------------------------------------------ inputs
     def on_pose(self, k, p, ok):
@@ -80,10 +79,9 @@ class RobotBrain:
             return [], "wrong robot"
         if k <= self.used[j] or k in self.buf[j]:
             return [], "stale"
+        if k > max(self.next_k, self.last_pose_k) + self.delay + self.share + HORIZON:
+            return [], "future"
         buf = self.buf[j]
-        if len(buf) >= BUFFER_MAX:
-            del buf[min(buf)]
-            self.dropped += 1
         buf[k] = (np.asarray(xi, dtype=float), size)
         self.link_msgs[j] += 1
         self.link_bytes[j] += size

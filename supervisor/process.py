@@ -96,6 +96,7 @@ class Supervisor:
             if msg["r"] != self.run:
                 return tag
             who = (msg.get("role"), msg.get("id"))
+            msg["_t"] = time.perf_counter()
             self.replies.setdefault(who, {})[msg.get("op")] = msg
         elif tag == "truth":
             try:
@@ -145,10 +146,21 @@ class Supervisor:
     def _names(who):
         return ", ".join(f"{r} {i}" for r, i in who) or "nobody"
 
+    def _refusals(self, needed, settle=0.0):
+        """Participants that refused the run (an error reply, no ready, for ``settle`` s).
+
+        A forged prepare with the run's id can draw an error before the real one
+        arrives; the resent prepare then draws the ready, so an error counts only
+        once it has stood unanswered for a while.
+        """
+        now = time.perf_counter()
+        return [r["error"].get("why", "refused") for w in needed if "ready" not in (r := self.replies.get(w, {}))
+                and "error" in r and now - r["error"]["_t"] >= settle]
+
     def _check_errors(self, needed):
-        bad = [m["why"] for w in needed for op, m in self.replies.get(w, {}).items() if op == "error"]
+        bad = self._refusals(needed)
         if bad:
-            raise RunFailed("; ".join(bad))
+            raise RunFailed("; ".join(str(b) for b in bad))
 
     # ------------------------------------------------------------ one run
     def run_config(self, cfg, out_dir, wait_alive=WAIT_ALIVE):
@@ -168,17 +180,20 @@ class Supervisor:
         tracker_done = {}
         try:
             prepare = wire.pack({"r": run, "op": "prepare", "cfg": cfg})
-            self._wait(lambda: not self._missing(needed, "ready") or self._has_error(needed), PREPARE_TIMEOUT,
+            self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
+                       PREPARE_TIMEOUT,
                        lambda: "ready from " + self._names(self._missing(needed, "ready")),
                        resend=lambda: self.run_pub.put(prepare))
             self._check_errors(needed)
             seq = uuid.uuid4().hex[:6]
             perturb = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": cfg["perturbation"]})
-            self._wait(lambda: "perturb-ack" in self.replies.get(("tracker", 0), {}) or
-                       "perturb-error" in self.replies.get(("tracker", 0), {}), PREPARE_TIMEOUT,
+            answer = lambda: next((m for op in ("perturb-ack", "perturb-error")  # noqa: E731
+                                   if (m := self.replies.get(("tracker", 0), {}).get(op)) and m.get("seq") == seq),
+                                  None)
+            self._wait(lambda: answer() is not None, PREPARE_TIMEOUT,
                        lambda: "the tracker to take the perturbations", resend=lambda: self.perturb_pub.put(perturb))
-            if "perturb-error" in self.replies[("tracker", 0)]:
-                raise RunFailed("tracker refused the perturbations: " + self.replies[("tracker", 0)]["perturb-error"]["why"])
+            if answer().get("op") == "perturb-error":
+                raise RunFailed("tracker refused the perturbations: " + str(answer().get("why")))
             time.sleep(0.05)                 # let subscriptions settle everywhere before frame 0
             self.t_run = time.perf_counter()
             self.run_pub.put(wire.pack({"r": run, "op": "start"}))
@@ -188,7 +203,7 @@ class Supervisor:
         except RunFailed as exc:
             error = str(exc)
             self.run_pub.put(wire.pack({"r": run, "op": "abort", "why": error}))
-        wall = time.perf_counter() - (self.t_run or t_wall)
+        wall = time.perf_counter() - self.t_run if self.t_run else None
 
         # end of run: collect every agent's counters (what is there within the timeout)
         self.run_pub.put(wire.pack({"r": run, "op": "end"}))
@@ -202,9 +217,6 @@ class Supervisor:
         results.write_all(out_dir, self.recorder.rec, summary)
         self.run, self.recorder, self.t_run = None, None, None
         return summary
-
-    def _has_error(self, needed):
-        return any("error" in self.replies.get(w, {}) for w in needed)
 
     def _record(self, sc, needed, realtime):
         """Pump until the tracker reports done (and, in lockstep, every command is in)."""
@@ -221,8 +233,6 @@ class Supervisor:
             lost = [w for w in needed if w not in self.alive]
             if lost and not realtime:
                 raise RunFailed(f"{self._names(lost)} lost during a lockstep run (liveliness token gone)")
-            if not lost and self._has_error(needed):
-                self._check_errors(needed)
             n = int(rec.have_truth.sum())
             if n != last_progress[1]:
                 last_progress = (now, n)
@@ -277,7 +287,7 @@ class Supervisor:
             "processes": processes,
             "wall_time_s": wall,
             "total_time_s": total,
-            "frames_per_s": sc.frames / wall if wall > 0 else None,
+            "frames_per_s": sc.frames / wall if wall and not error else None,
             "config": sc.cfg,
         })
         return out
@@ -326,7 +336,8 @@ def main(args):
 def _print_run_facts(summary):
     lat = summary["latency_ms"]
     fps = summary.get("frames_per_s")
-    print(f"wall {summary['wall_time_s']:.2f} s" + (f", {fps:.0f} frames/s" if fps else "")
+    wall = summary["wall_time_s"]
+    print((f"wall {wall:.2f} s" if wall is not None else "not started") + (f", {fps:.0f} frames/s" if fps else "")
           + f", rejected {summary['rejected_messages']} message(s)")
     for name in ("pose_to_command", "error_delivery"):
         p = lat.get(name)

@@ -8,6 +8,8 @@ incomplete.
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from formation import indicators, results
@@ -66,7 +68,9 @@ class Recorder:
             pind, per_robot = indicators.p_ind(r.xi)
             pform, per_pair = indicators.p_form(r.ref, r.pose_meas[:, :, :2])
         else:
-            per_robot = np.sqrt(np.nanmean(np.sum(r.xi ** 2, axis=2), axis=0))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)      # robots with no frame at all
+                per_robot = np.sqrt(np.nanmean(np.sum(r.xi ** 2, axis=2), axis=0))
             rows = self.have_cmd.all(axis=1)
             if rows.any():
                 _, per_pair = indicators.p_form(r.ref[rows], r.pose_meas[rows][:, :, :2])

@@ -21,11 +21,21 @@ COMMAND_TIMEOUT = 0.5
 def perturbations_from(items, sc: Scenario):
     """Perturbation objects from the config form ``{t, robot, offset|pose}`` (validated)."""
     out = []
+    if not isinstance(items, list):
+        raise ValueError("perturbations must be a list")
     for p in items:
-        robot = int(p["robot"])
-        if not 1 <= robot <= sc.m:
-            raise ValueError(f"perturbation robot {robot} does not exist")
+        robot, t = p["robot"], p["t"]
+        if type(robot) is not int or not 1 <= robot <= sc.m:
+            raise ValueError(f"perturbation robot {robot!r} does not exist")
+        if type(t) not in (int, float) or not np.isfinite(t) or t < 0:
+            raise ValueError(f"perturbation time {t!r} is not a finite time >= 0")
         off, pose = p.get("offset"), p.get("pose")
+        if (off is None) == (pose is None):
+            raise ValueError("a perturbation gives exactly one of offset or pose")
+        vec = off if off is not None else pose
+        if (not isinstance(vec, list) or len(vec) != 3
+                or not all(type(x) in (int, float) and np.isfinite(x) for x in vec)):
+            raise ValueError(f"perturbation offset/pose {vec!r} is not three finite numbers")
         out.append(Perturbation(first_frame_at_or_after(float(p["t"]), sc.dt), robot - 1,
                                 None if off is None else np.asarray(off, dtype=float),
                                 None if pose is None else np.asarray(pose, dtype=float)))

@@ -56,15 +56,17 @@ class Tracker:
 
     # ------------------------------------------------------------ control plane
     def prepare(self, run, cfg):
-        self.run, self.sc, self.lab = run, None, None
-        self.rejected = {}
+        """Set up a new run. A bad configuration is refused and leaves the current set-up alone."""
         try:
             if not isinstance(cfg, dict):
                 raise ConfigError("prepare message carries no configuration")
-            self.sc = scenario.build(config.with_overrides(cfg))
-        except (ConfigError, KeyError, TypeError, ValueError) as exc:
-            self.send("error", why=f"tracker: bad configuration: {exc}")
+            sc = scenario.build(config.with_overrides(cfg))
+        except (ConfigError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            self.reject("bad config")
+            self.stats_pub.put(wire.pack({"r": run, "op": "error", **node.identity("tracker", 0),
+                                          "why": f"tracker: bad configuration: {exc}"}))
             return
+        self.run, self.sc, self.rejected, self.perturb_seqs = run, sc, {}, set()
         self.lab = Lab(self.sc)
         self.lab.perturbations = []         # the supervisor hands them over on /perturb
         m = self.sc.m
@@ -85,12 +87,17 @@ class Tracker:
             if run != self.run or self.lab is None:
                 self.reject("other run")
                 return None
+            seq = msg.get("seq")
+            if seq is not None and seq in self.perturb_seqs:     # a repeat of one already taken
+                self.send("perturb-ack", n=0, seq=seq)
+                return None
             try:
                 items = perturbations_from(msg.get("list") or [], self.sc)
             except (KeyError, TypeError, ValueError) as exc:
                 self.reject("bad perturbation")
-                self.send("perturb-error", why=str(exc))
+                self.send("perturb-error", why=str(exc), seq=msg.get("seq"))
                 return None
+            self.perturb_seqs.add(seq)
             self.lab.perturbations = sorted(self.lab.perturbations + items, key=lambda p: p.frame)
             self.send("perturb-ack", n=len(items), seq=msg.get("seq"))
             return None
