@@ -263,8 +263,8 @@ def parse_text(text: str, source: str = "<config>") -> dict:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
 
 
-def load(path, extra_tables=()) -> dict:
-    """Read, validate and resolve a TOML configuration file."""
+def read_raw(path) -> dict:
+    """The parsed TOML document of a file (not yet validated); ConfigError if unreadable."""
     try:
         with open(path, "rb") as f:
             text = f.read().decode("utf-8")
@@ -272,7 +272,12 @@ def load(path, extra_tables=()) -> dict:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not UTF-8 text") from None
-    return resolve(parse_text(text, str(path)), extra_tables)
+    return parse_text(text, str(path))
+
+
+def load(path, extra_tables=()) -> dict:
+    """Read, validate and resolve a TOML configuration file."""
+    return resolve(read_raw(path), extra_tables)
 
 
 def with_overrides(cfg: dict, **tables) -> dict:

@@ -55,8 +55,7 @@ def wait_port(port, timeout, proc):
 
 def robots_needed(path) -> tuple[int, dict]:
     """Robots to launch and the fleet, from a run or sweep file (validated here, before anything starts)."""
-    with open(path, "rb") as f:
-        raw = config_mod.parse_text(f.read().decode("utf-8"), str(path))
+    raw = config_mod.read_raw(path)
     if "sweep" in raw:
         from . import sweep
         base, specs = sweep.load_sweep(path)

@@ -81,7 +81,7 @@ class Inbox:
 
 def publisher(session, key, block=True):
     cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-    return session.declare_publisher(key, congestion_control=cc)
+    return session.declare_publisher(key, congestion_control=cc, express=True)
 
 
 def identity(role, ident):

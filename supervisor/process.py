@@ -178,6 +178,7 @@ class Supervisor:
         t_wall = time.perf_counter()
         error = None
         tracker_done = {}
+        interrupted = False
         try:
             prepare = wire.pack({"r": run, "op": "prepare", "cfg": cfg})
             self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
@@ -203,6 +204,10 @@ class Supervisor:
         except RunFailed as exc:
             error = str(exc)
             self.run_pub.put(wire.pack({"r": run, "op": "abort", "why": error}))
+        except KeyboardInterrupt:
+            interrupted = True
+            error = "interrupted: the supervisor was stopped by a signal"
+            self.run_pub.put(wire.pack({"r": run, "op": "abort", "why": error}))
         wall = time.perf_counter() - self.t_run if self.t_run else None
 
         # end of run: collect every agent's counters (what is there within the timeout)
@@ -210,12 +215,15 @@ class Supervisor:
         agents = [w for w in needed if w[0] == "agent"]
         try:
             self._wait(lambda: not self._missing([a for a in agents if a in self.alive], "stats"),
-                       STATS_TIMEOUT, lambda: "counters from " + self._names(self._missing(agents, "stats")))
-        except RunFailed as exc:
-            self.events.append({"wall_s": None, "event": str(exc)})
+                       1.0 if interrupted else STATS_TIMEOUT,
+                       lambda: "counters from " + self._names(self._missing(agents, "stats")))
+        except (RunFailed, KeyboardInterrupt) as exc:
+            self.events.append({"wall_s": None, "event": str(exc) or "interrupted"})
         summary = self._summary(sc, needed, tracker_done, error, wall, time.perf_counter() - t_wall)
-        results.write_all(out_dir, self.recorder.rec, summary)
+        results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
         self.run, self.recorder, self.t_run = None, None, None
+        if interrupted:
+            raise KeyboardInterrupt
         return summary
 
     def _record(self, sc, needed, realtime):
@@ -223,22 +231,29 @@ class Supervisor:
         rec = self.recorder
         t_end = time.perf_counter() + (sc.frames * sc.dt + 15.0 if realtime else float("inf"))
         last_progress = (time.perf_counter(), -1)
-        while True:
-            done = self.replies.get(("tracker", 0), {}).get("done")
-            if done is not None:
-                break
+        t_say = time.perf_counter() + 2.0
+        t_check = 0.0
+        tracker = self.replies.setdefault(("tracker", 0), {})
+        while "done" not in tracker:
+            self.pump(0.2)
             now = time.perf_counter()
+            if now < t_check:
+                continue
+            t_check = now + 0.2                    # the checks below, five times a second
             if now > t_end:
                 raise RunFailed("the tracker did not finish the realtime run in time")
             lost = [w for w in needed if w not in self.alive]
             if lost and not realtime:
                 raise RunFailed(f"{self._names(lost)} lost during a lockstep run (liveliness token gone)")
             n = int(rec.have_truth.sum())
+            if now >= t_say:
+                self.log(f"frame {n}/{sc.frames} ({100.0 * n / sc.frames:.0f}%)")
+                t_say = now + 2.0
             if n != last_progress[1]:
                 last_progress = (now, n)
             elif now - last_progress[0] > IDLE_TIMEOUT:
                 raise RunFailed(f"no progress for {IDLE_TIMEOUT:g} s at frame {n}")
-            self.pump(0.2)
+        done = tracker["done"]
         # drain what is still in flight
         t_drain = time.perf_counter() + (0.5 if realtime else 5.0)
         while time.perf_counter() < t_drain and not rec.complete():
@@ -297,10 +312,7 @@ def main(args):
     from formation import config as config_mod
     from formation.cli import print_indicators
 
-    raw = config_mod.parse_text(open(args.config, "rb").read().decode("utf-8"), args.config) \
-        if os.path.exists(args.config) else None
-    if raw is None:
-        raise config_mod.ConfigError(f"{args.config}: cannot read: no such file")
+    raw = config_mod.read_raw(args.config)
     if "sweep" in raw:
         from formation import sweep
         base, specs = sweep.load_sweep(args.config)
