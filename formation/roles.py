@@ -47,10 +47,11 @@ def _fleet(p):
                    help="key namespace (formation/<fleet>/...) [FORMATION_FLEET, default demo]")
 
 
-def _required(p, flag, env, **kw):
+def _required(p, flag, env, type=str, help=""):
+    """A flag that is required unless its environment variable is set (the flag wins)."""
     val = os.environ.get(env)
-    p.add_argument(flag, default=kw.pop("type", str)(val) if val else None, required=val is None,
-                   help=kw.pop("help", "") + f" [{env}]", **kw)
+    p.add_argument(flag, type=type, default=val or None, required=val is None,   # argparse converts it
+                   help=f"{help} [{env}]")
 
 
 def _fleet_name(text):
