@@ -1,0 +1,39 @@
+# One image for every role of `formation` (router, tracker, agent, supervisor, run, reference, ...).
+#
+#   docker build -t formation:local .
+#   docker run --rm formation:local --help
+#   docker run --rm -p 7447:7447 formation:local router --listen tcp/0.0.0.0:7447
+#   docker run --rm formation:local agent --id 1 --connect tcp/ROUTER_HOST:7447
+#
+# The entrypoint is the `formation` console script; the command is the role and its flags.
+# Every flag can also come from its environment variable (FORMATION_LISTEN, FORMATION_CONNECT,
+# FORMATION_FLEET, FORMATION_ID, FORMATION_CONFIG, FORMATION_OUT); a flag wins over its variable.
+# Results go to the /results volume. See docs/deployment.md and docker-compose.yml.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    MPLBACKEND=Agg
+
+# The project (what .dockerignore lets through), installed as a regular package.
+COPY . /src
+RUN pip install /src \
+ && mkdir -p /app \
+ && cp -r /src/experiments /app/experiments \
+ && rm -rf /src
+
+# Non-root user; it owns the results directory, so a fresh named volume mounted there is writable.
+RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/formation formation \
+ && mkdir -p /results \
+ && chown formation:formation /results
+USER formation
+WORKDIR /app
+VOLUME ["/results"]
+
+# Zenoh router port (only the router needs it published).
+EXPOSE 7447/tcp
+
+ENTRYPOINT ["formation"]
+CMD ["--help"]
