@@ -72,6 +72,8 @@ SCHEMA = {
 }
 TABLES = set(SCHEMA) | {"initial", "perturbation"}
 MAX_ROBOTS = 100_000
+#: frames x robots of one run; the per-frame record holds ~20 float64 per robot and frame (8 GB here).
+MAX_FRAME_ROBOTS = 50_000_000
 
 
 def _is_number(x):
@@ -250,9 +252,16 @@ def resolve(raw: dict, extra_tables=()) -> dict:
     cfg["initial"] = _initial(raw.get("initial", []), m)
     cfg["perturbation"] = _perturbations(raw.get("perturbation", []), m)
     dt = 1.0 / cfg["arena"]["camera_rate"]
-    frames = int(round(cfg["experiment"]["duration"] / dt))
+    ratio = cfg["experiment"]["duration"] / dt
+    if not math.isfinite(ratio):          # e.g. duration = 1e308: round() would raise OverflowError
+        raise ConfigError(f"experiment.duration: {cfg['experiment']['duration']!r} s at arena.camera_rate "
+                          f"{cfg['arena']['camera_rate']!r} Hz is not a finite number of frames")
+    frames = int(round(ratio))
     if frames < 1:
         raise ConfigError("experiment.duration: shorter than one camera frame")
+    if frames * m > MAX_FRAME_ROBOTS:
+        raise ConfigError(f"experiment.duration: {frames} frames x {m} robots is more than the "
+                          f"{MAX_FRAME_ROBOTS:,} robot-frames one run records")
     return cfg
 
 

@@ -27,20 +27,75 @@ def pair_distances(pos):
     return np.hypot(d[..., 0], d[..., 1])
 
 
-def p_form(ref_pos, meas_pos, chunk_elements=4_000_000):
+#: a reference whose positions relative to robot 1 move by at most this (m) over the run is rigid.
+RIGID_TOLERANCE = 1e-13
+
+
+def _rigid_distances(ref_pos):
+    """Pair distances ``(P,)`` of frame 0 when the reference is a rigid translation, else None.
+
+    Every kind in :mod:`formation.trajectory` is ``c(t) + d_i``, so ``r_i - r_1`` is the same in
+    every frame up to rounding (a few 1e-16 m); then ``|r_i - r_j|`` is constant and need not be
+    recomputed for every frame. The check is ``O(l m)``.
+    """
+    rel = ref_pos - ref_pos[:, :1, :]
+    if not np.all(np.abs(rel - rel[:1]) <= RIGID_TOLERANCE):
+        return None
+    return pair_distances(ref_pos[:1])[0]
+
+
+def p_form(ref_pos, meas_pos, chunk_elements=1 << 16):
     """``(P_form, per_pair)`` from references and measured positions, each ``(l, m, 2)``.
 
-    Frames are taken in chunks so that large fleets (m(m-1)/2 pairs) fit in memory.
+    ``per_pair`` is ``(P,)``, ``P = m(m-1)/2``, pairs in ``np.triu_indices`` order. The work is
+    ``O(l m^2)``; it is done row by row of the pair triangle (robot i against robots j > i) over
+    blocks of frames, with preallocated buffers of about ``chunk_elements`` values each, so large
+    fleets need little memory and stay in cache (1000 robots x 10,000 frames: ~5e9 pair
+    distances). The result does not depend on ``chunk_elements`` beyond rounding.
     """
     ref_pos = np.asarray(ref_pos, dtype=float)
     meas_pos = np.asarray(meas_pos, dtype=float)
     l, m = ref_pos.shape[:2]
     pairs = m * (m - 1) // 2
     acc = np.zeros(pairs)
-    step = max(1, chunk_elements // max(pairs, 1))
-    for a in range(0, l, step):
-        delta = pair_distances(ref_pos[a:a + step]) - pair_distances(meas_pos[a:a + step])
-        acc += np.sum(delta * delta, axis=0)
+    if pairs == 0 or l == 0:
+        per_pair = np.sqrt(acc / l) if l else np.full(pairs, np.nan)
+        return float(per_pair.sum()), per_pair
+    row_start = np.concatenate([[0], np.cumsum(np.arange(m - 1, 0, -1))])
+    rigid = _rigid_distances(ref_pos)
+    block = max(1, min(l, int(chunk_elements) // (m - 1)))
+    b_dx, b_dy = np.empty((m - 1, block)), np.empty((m - 1, block))
+    b_ref = np.empty((m - 1, block)) if rigid is None else b_dx
+    for a in range(0, l, block):
+        f = min(block, l - a)
+        # robot-major copies of this block of frames: rows are robots, columns frames
+        xz = np.ascontiguousarray(meas_pos[a:a + f, :, 0].T)
+        yz = np.ascontiguousarray(meas_pos[a:a + f, :, 1].T)
+        if rigid is None:
+            xr = np.ascontiguousarray(ref_pos[a:a + f, :, 0].T)
+            yr = np.ascontiguousarray(ref_pos[a:a + f, :, 1].T)
+        for i in range(m - 1):
+            n, s = m - i - 1, row_start[i]
+            dx, dy, dr = b_dx[:n, :f], b_dy[:n, :f], b_ref[:n, :f]
+            if rigid is None:                                  # |r_i - r_j| per frame
+                np.subtract(xr[i + 1:], xr[i], out=dx)
+                np.subtract(yr[i + 1:], yr[i], out=dy)
+                np.multiply(dx, dx, out=dx)
+                np.multiply(dy, dy, out=dy)
+                np.add(dx, dy, out=dr)
+                np.sqrt(dr, out=dr)
+                ref_d = dr
+            else:
+                ref_d = rigid[s:s + n, None]
+            np.subtract(xz[i + 1:], xz[i], out=dx)             # |z_i - z_j| per frame
+            np.subtract(yz[i + 1:], yz[i], out=dy)
+            np.multiply(dx, dx, out=dx)
+            np.multiply(dy, dy, out=dy)
+            np.add(dx, dy, out=dx)
+            np.sqrt(dx, out=dx)
+            np.subtract(ref_d, dx, out=dx)                     # delta_ij(k)
+            np.multiply(dx, dx, out=dx)
+            acc[s:s + n] += dx.sum(axis=1)
     per_pair = np.sqrt(acc / l)
     return float(per_pair.sum()), per_pair
 

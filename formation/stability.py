@@ -57,16 +57,48 @@ def discrete_matrix(A, kp, kd, kp_c, kd_c, dt, delay=0, hold=0.5):
     return T
 
 
+def _spectral_radius(A, kp, kd, kp_c, kd_c, dt, delay=0, hold=0.5):
+    """Spectral radius of :func:`discrete_matrix`, from a smaller realisation of the same loop.
+
+    Only the coupling input ``q(k) = K2 x(k)`` (m values) enters ``d`` frames late, so the state
+    ``[x(k), q(k-1), ..., q(k-d)]`` (``2m + m d``) carries the same dynamics as the full
+    ``[x(k), ..., x(k-d)]`` (``2m (d+1)``) up to eigenvalues at 0: the spectral radius is the same,
+    and the eigenvalue problem is ~(2(d+1)/(d+2))^3, i.e. up to 8 times, cheaper.
+    """
+    if delay == 0:
+        return float(np.max(np.abs(np.linalg.eigvals(discrete_matrix(A, kp, kd, kp_c, kd_c, dt, 0, hold)))))
+    A = np.asarray(A, dtype=float)
+    m = A.shape[0]
+    I = np.eye(m)
+    D = np.diag(A.sum(axis=1))
+    K1 = np.hstack([kp * I + kp_c * D, kd * I + kd_c * D])
+    K2 = np.hstack([kp_c * A, kd_c * A])
+    Phi = np.block([[I, dt * I], [np.zeros((m, m)), I]])
+    Gam = np.vstack([hold * dt * dt * I, dt * I])
+    n = 2 * m
+    size = n + m * delay
+    T = np.zeros((size, size))
+    T[:n, :n] = Phi - Gam @ K1
+    T[:n, n + (delay - 1) * m:] = Gam                 # x(k+1) += Gam q(k-d)
+    T[n:n + m, :n] = K2                               # q(k) enters the first slot
+    for s in range(1, delay):
+        T[n + s * m:n + (s + 1) * m, n + (s - 1) * m:n + s * m] = I
+    return float(np.max(np.abs(np.linalg.eigvals(T))))
+
+
 def analyse(A, gains, dt, delay=0) -> dict:
     """Verdict for adjacency ``A`` and :class:`~formation.controller.Gains` at frame period dt."""
     L = laplacian(A)
     cont_eigs, rho = [], {"zoh": 0.0, "euler": 0.0}
+    done = {}
     for axis in range(2):
         g = (gains.kp[axis], gains.kd[axis], gains.kp_c[axis], gains.kd_c[axis])
         cont_eigs.append(np.linalg.eigvals(continuous_matrix(L, *g)))
         for name, hold in (("zoh", 0.5), ("euler", 0.0)):
-            r = float(np.max(np.abs(np.linalg.eigvals(discrete_matrix(A, *g, dt, delay, hold)))))
-            rho[name] = max(rho[name], r)
+            key = (g, hold)
+            if key not in done:             # both axes alike (the usual case): compute once
+                done[key] = _spectral_radius(A, *g, dt, delay, hold)
+            rho[name] = max(rho[name], done[key])
     eigs = np.concatenate(cont_eigs)
     slow = eigs[np.argmax(eigs.real)]
     max_real = float(slow.real)

@@ -12,6 +12,8 @@ integrated exactly (DESIGN section 3, step 5)::
     x+     = x + (v / omega) (sin theta+ - sin theta)
     y+     = y - (v / omega) (cos theta+ - cos theta)
 
+(evaluated in the equivalent, cancellation-free form
+``(x, y)+ = (x, y) + v dt sinc(omega dt/2) (cos, sin)(theta + omega dt/2)``)
 and a straight line where ``|omega| < OMEGA_STRAIGHT``.
 """
 from __future__ import annotations
@@ -64,10 +66,16 @@ def integrate(pose, v, omega, dt):
     omega = np.broadcast_to(np.asarray(omega, dtype=float), th.shape)
     th_new = th + omega * dt
     straight = np.abs(omega) < OMEGA_STRAIGHT
-    safe_w = np.where(straight, 1.0, omega)
-    ratio = v / safe_w
-    x_new = np.where(straight, x + v * dt * np.cos(th), x + ratio * (np.sin(th_new) - np.sin(th)))
-    y_new = np.where(straight, y + v * dt * np.sin(th), y - ratio * (np.cos(th_new) - np.cos(th)))
+    # The arc, written without cancellation: sin th+ - sin th = 2 cos(th + h) sin h and
+    # cos th+ - cos th = -2 sin(th + h) sin h with h = omega dt / 2, so the displacement is
+    # v dt (sin h / h) (cos(th + h), sin(th + h)). Algebraically the same as (v/omega)(...), but
+    # (v/omega)(sin th+ - sin th) loses ~eps v/|omega| m to cancellation (1e-9 m per frame at
+    # |omega| ~ 1e-9 rad/s, where it should agree with the straight line to 1e-13 m).
+    half = 0.5 * omega * dt
+    chord = v * dt * np.sinc(half / np.pi)          # np.sinc(x) = sin(pi x) / (pi x)
+    mid = th + half
+    x_new = np.where(straight, x + v * dt * np.cos(th), x + chord * np.cos(mid))
+    y_new = np.where(straight, y + v * dt * np.sin(th), y + chord * np.sin(mid))
     out = np.empty_like(pose)
     out[..., 0] = x_new
     out[..., 1] = y_new
