@@ -41,6 +41,7 @@ def cmd_reference(args):
     from . import config, results, scenario, simulation
     cfg = config.load(args.config)
     sc = scenario.build(cfg)
+    results.prepare_out(args.out)
     t0 = time.perf_counter()
     rec = simulation.simulate(sc, progress=_progress("reference"))
     sim_s = time.perf_counter() - t0
@@ -94,8 +95,9 @@ def build_parser():
     s.add_argument("--delay", type=int, default=None, help="neighbour errors this many frames late")
     s.set_defaults(func=cmd_stability)
 
-    from . import roles
+    from . import roles, sweep
     roles.add_parsers(sub)
+    sweep.add_sweep_parser(sub)
     return p
 
 

@@ -18,6 +18,7 @@ import sys
 import time
 
 from . import config as config_mod
+from . import results
 
 STOP_GRACE = 3.0       # s between SIGTERM and SIGKILL
 ROUTER_TIMEOUT = 10.0  # s for the router to accept connections
@@ -101,6 +102,7 @@ class System:
 def run_system(config_path, out_dir, stream=sys.stderr) -> int:
     """Launch everything for a run or sweep file; returns the supervisor's exit code."""
     m, cfg = robots_needed(config_path)
+    results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"

@@ -81,6 +81,19 @@ def _jsonable(x):
     return x
 
 
+def prepare_out(out_dir):
+    """Create the output folder up front, so an unwritable one fails before a run, not after."""
+    from .config import ConfigError
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        probe = os.path.join(out_dir, ".write-test")
+        with open(probe, "w"):
+            pass
+        os.remove(probe)
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot write there: {exc.strerror}") from None
+
+
 def write_summary(out_dir, summary: dict):
     os.makedirs(out_dir, exist_ok=True)
     tmp = os.path.join(out_dir, "summary.json.tmp")

@@ -320,6 +320,7 @@ def main(args):
     else:
         cfg = config_mod.resolve(raw)
         fleet = cfg["experiment"]["fleet"]
+    results.prepare_out(args.out)
     session = node.open_session(connect=args.connect)
     sup = None
     try:
