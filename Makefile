@@ -15,11 +15,20 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# Small matrices everywhere: one BLAS thread avoids oversubscribing the 2 cores.
+export OPENBLAS_NUM_THREADS ?= 1
+
 test: install
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
+# The paper's two scenarios on the distributed system (router, tracker, 4 agents, supervisor),
+# then the communication trade-off; tables on stdout, figures and records under results/.
 demo: install
-	$(BIN)/formation reference --config experiments/paper-1.toml --out results/paper-1-reference
+	$(BIN)/formation sweep --config experiments/scenario1.toml --out results/scenario1
+	$(BIN)/formation sweep --config experiments/scenario2.toml --out results/scenario2
+	$(BIN)/formation sweep --config experiments/comm-share.toml --out results/comm-share
+	$(BIN)/formation sweep --config experiments/comm-delay.toml --out results/comm-delay
+	@echo "figures: results/{scenario1,scenario2,comm-share,comm-delay}/*.png"
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
