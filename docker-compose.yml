@@ -6,11 +6,12 @@
 #
 # The supervisor serves the run configuration (experiments/scenario1.toml, mounted read-only, so
 # edits need no rebuild), waits until the tracker and all four agents are alive, runs scenario 1,
-# writes /results/scenario1/summary.json into the named volume `results`, and exits 0.
+# writes /results/scenario1/sweep.json, sweep.csv, the figures and runs/<name>/summary.json of each of its
+# 24 runs into the named volume `results`, and exits 0.
 # `--abort-on-container-exit` then stops everything else, so `up` ends when the supervisor is done;
 # `--exit-code-from supervisor` (which implies it) makes `up` exit with the supervisor's status.
 # Read the results with e.g.
-#   docker run --rm -v formation_results:/results --entrypoint cat formation:local /results/scenario1/summary.json
+#   docker run --rm -v formation_results:/results --entrypoint cat formation:local /results/scenario1/sweep.json
 # (the volume is named <project>_results; the project is the directory name unless -p is given).
 #
 # Networking: explicit endpoints only. The router listens on tcp/0.0.0.0:7447; every other role

@@ -11,4 +11,11 @@ The processes live in :mod:`formation.agents`, :mod:`formation.tracker` and
 :mod:`formation.supervisor`.
 """
 
+import os as _os
+
+# Every matrix here is small: one BLAS thread is faster, and several oversubscribe small hosts
+# (the eigenvalue problems of `formation stability` ran 10-50x slower on a busy 2-core machine).
+# Takes effect when formation is imported before numpy, as the console script does.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __version__ = "0.1.0"

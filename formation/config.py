@@ -297,9 +297,13 @@ def with_overrides(cfg: dict, **tables) -> dict:
             raw[table].update(values)
         else:
             raw[table] = values
-    raw["topology"] = {k: v for k, v in raw["topology"].items() if v is not None}
-    for p in raw["perturbation"]:
-        for k in ("offset", "pose"):
-            if p.get(k) is None:
-                p.pop(k, None)
+    if not isinstance(raw, dict):
+        raise ConfigError("configuration: expected a table")
+    if isinstance(raw.get("topology"), dict):
+        raw["topology"] = {k: v for k, v in raw["topology"].items() if v is not None}
+    for p in raw.get("perturbation") or []:
+        if isinstance(p, dict):
+            for k in ("offset", "pose"):
+                if p.get(k) is None:
+                    p.pop(k, None)
     return resolve(raw)

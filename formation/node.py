@@ -81,7 +81,9 @@ class Inbox:
 
 def publisher(session, key, block=True):
     cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-    return session.declare_publisher(key, congestion_control=cc, express=True)
+    # express=False (the default) lets Zenoh batch a burst of puts, such as the tracker's m poses of a
+    # frame, into one write: measured 128-141 against 100 lockstep frames/s with 16 robots here.
+    return session.declare_publisher(key, congestion_control=cc, express=False)
 
 
 def identity(role, ident):

@@ -33,12 +33,8 @@ def continuous_matrix(L, kp, kd, kp_c, kd_c):
     return np.block([[np.zeros((m, m)), I], [-(kp * I + kp_c * L), -(kd * I + kd_c * L)]])
 
 
-def discrete_matrix(A, kp, kd, kp_c, kd_c, dt, delay=0, hold=0.5):
-    """Sampled loop of one axis with neighbour errors ``delay`` frames late.
-
-    State ``[x(k), x(k-1), ..., x(k-delay)]``, ``x = (e, e')``; ``hold`` is the
-    ``dt^2`` factor of the position update (1/2 zero-order hold, 0 forward Euler).
-    """
+def _sampled_blocks(A, kp, kd, kp_c, kd_c, dt, hold):
+    """``(Phi, Gam, K1, K2)`` of one axis: ``x(k+1) = Phi x + Gam a``, ``a = -K1 x(k) + K2 x(k-d)``."""
     A = np.asarray(A, dtype=float)
     m = A.shape[0]
     I = np.eye(m)
@@ -47,7 +43,17 @@ def discrete_matrix(A, kp, kd, kp_c, kd_c, dt, delay=0, hold=0.5):
     K2 = np.hstack([kp_c * A, kd_c * A])
     Phi = np.block([[I, dt * I], [np.zeros((m, m)), I]])
     Gam = np.vstack([hold * dt * dt * I, dt * I])
-    n = 2 * m
+    return Phi, Gam, K1, K2
+
+
+def discrete_matrix(A, kp, kd, kp_c, kd_c, dt, delay=0, hold=0.5):
+    """Sampled loop of one axis with neighbour errors ``delay`` frames late.
+
+    State ``[x(k), x(k-1), ..., x(k-delay)]``, ``x = (e, e')``; ``hold`` is the
+    ``dt^2`` factor of the position update (1/2 zero-order hold, 0 forward Euler).
+    """
+    Phi, Gam, K1, K2 = _sampled_blocks(A, kp, kd, kp_c, kd_c, dt, hold)
+    n = Phi.shape[0]
     size = n * (delay + 1)
     T = np.zeros((size, size))
     T[:n, :n] = Phi - Gam @ K1
@@ -67,22 +73,16 @@ def _spectral_radius(A, kp, kd, kp_c, kd_c, dt, delay=0, hold=0.5):
     """
     if delay == 0:
         return float(np.max(np.abs(np.linalg.eigvals(discrete_matrix(A, kp, kd, kp_c, kd_c, dt, 0, hold)))))
-    A = np.asarray(A, dtype=float)
-    m = A.shape[0]
-    I = np.eye(m)
-    D = np.diag(A.sum(axis=1))
-    K1 = np.hstack([kp * I + kp_c * D, kd * I + kd_c * D])
-    K2 = np.hstack([kp_c * A, kd_c * A])
-    Phi = np.block([[I, dt * I], [np.zeros((m, m)), I]])
-    Gam = np.vstack([hold * dt * dt * I, dt * I])
-    n = 2 * m
+    Phi, Gam, K1, K2 = _sampled_blocks(A, kp, kd, kp_c, kd_c, dt, hold)
+    n = Phi.shape[0]
+    m = n // 2
     size = n + m * delay
     T = np.zeros((size, size))
     T[:n, :n] = Phi - Gam @ K1
     T[:n, n + (delay - 1) * m:] = Gam                 # x(k+1) += Gam q(k-d)
     T[n:n + m, :n] = K2                               # q(k) enters the first slot
     for s in range(1, delay):
-        T[n + s * m:n + (s + 1) * m, n + (s - 1) * m:n + s * m] = I
+        T[n + s * m:n + (s + 1) * m, n + (s - 1) * m:n + s * m] = np.eye(m)
     return float(np.max(np.abs(np.linalg.eigvals(T))))
 
 

@@ -1,0 +1,62 @@
+"""Print the README's result tables from the sweep outputs of `make demo`.
+
+    .venv/bin/python tools/readme_tables.py [results]
+
+Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json.
+"""
+import json
+import os
+import sys
+
+
+def load(root, name):
+    with open(os.path.join(root, name, "sweep.json")) as f:
+        return json.load(f)["runs"]
+
+
+def wide(runs):
+    cases = list(dict.fromkeys(r["case"] for r in runs))
+    topos = list(dict.fromkeys(r["topology"] for r in runs))
+    by = {(r["topology"], r["case"]): r for r in runs}
+    head = ["topology", "edges", "delivered B/s"] + [f"{k} {c}" for k in ("P_ind", "P_form", "P_total") for c in cases]
+    print("| " + " | ".join(head) + " |")
+    print("|---|" + "|".join(["---:"] * (len(head) - 1)) + "|")
+    for t in topos:
+        first = by[(t, cases[0])]
+        cells = [t, str(first["bandwidth"]["edges"]), f"{first['bandwidth']['error_delivered_bytes_per_s']:.0f}"]
+        for k in ("P_ind", "P_form", "P_total"):
+            for c in cases:
+                cells.append(f"{by[(t, c)][k]:.4f}")
+        print("| " + " | ".join(cells) + " |")
+
+
+def simple(runs, axis=None):
+    head = ["topology"] + ([axis] if axis else []) + ["P_ind", "P_form", "P_total", "delivered B/s"]
+    print("| " + " | ".join(head) + " |")
+    print("|---|" + "|".join(["---:"] * (len(head) - 1)) + "|")
+    for r in runs:
+        cells = [r["topology"]] + ([str(r[axis])] if axis else [])
+        cells += [f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
+        cells.append(f"{r['bandwidth']['error_delivered_bytes_per_s']:.0f}")
+        print("| " + " | ".join(cells) + " |")
+
+
+def main():
+    root = sys.argv[1] if len(sys.argv) > 1 else "results"
+    print("## scenario1\n")
+    wide(load(root, "scenario1"))
+    print("\n## scenario2\n")
+    simple(load(root, "scenario2"))
+    print("\n## comm-share\n")
+    simple(load(root, "comm-share"), "share_every")
+    print("\n## comm-delay (P_total)\n")
+    runs = load(root, "comm-delay")
+    delays = list(dict.fromkeys(r["delay_frames"] for r in runs))
+    print("| topology | " + " | ".join(f"d = {d}" for d in delays) + " |")
+    print("|---|" + "|".join(["---:"] * len(delays)) + "|")
+    for t in dict.fromkeys(r["topology"] for r in runs):
+        print(f"| {t} | " + " | ".join(f"{r['P_total']:.4f}" for r in runs if r["topology"] == t) + " |")
+
+
+if __name__ == "__main__":
+    main()
