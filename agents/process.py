@@ -7,7 +7,6 @@ Outputs: ``robot/<i>/error``, ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
 """
 from __future__ import annotations
 
-import sys
 import time
 
 from formation import config, node, scenario, wire
@@ -177,14 +176,5 @@ class Agent:
 
 
 def main(args):
-    session = node.open_session(connect=args.connect)
-    agent = None
-    try:
-        agent = Agent(session, args.fleet, args.id)
-        print(f"formation agent {args.id}: fleet {args.fleet!r}, connected to {', '.join(args.connect)}",
-              file=sys.stderr, flush=True)
-        return agent.loop()
-    finally:
-        if agent is not None:
-            agent.close()
-        session.close()
+    return node.serve(args.connect, lambda s: Agent(s, args.fleet, args.id),
+                      f"formation agent {args.id}: fleet {args.fleet!r}, connected to {', '.join(args.connect)}")

@@ -13,6 +13,7 @@ import os
 import queue
 import signal
 import socket
+import sys
 import threading
 
 import zenoh
@@ -98,6 +99,20 @@ def close_quietly(*entities):
             e.undeclare()
         except Exception:
             pass
+
+
+def serve(connect, make, banner):
+    """Open a client session, build a role on it, run its event loop until a signal, close all."""
+    session = open_session(connect=connect)
+    role = None
+    try:
+        role = make(session)
+        print(banner, file=sys.stderr, flush=True)
+        return role.loop()
+    finally:
+        if role is not None:
+            role.close()
+        session.close()
 
 
 def run_router(listen, connect=()):

@@ -192,6 +192,17 @@ def decode_cmd(payload, run, robot):
             _float(obj, "ts"))
 
 
+def decode_cmd_on(key, payload, run, m):
+    """A command received on ``robot/<i>/cmd`` by a wildcard subscriber, for m robots.
+
+    -> ``(i - 1, k, v, omega, pose3, xi4, ts)``; Reject when the key's robot does not exist.
+    """
+    robot = robot_of_key(key)
+    if not 1 <= robot <= m:
+        raise Reject("wrong robot")
+    return (robot - 1, *decode_cmd(payload, run, robot))
+
+
 def decode_truth(payload, run, m):
     """-> ``(k, q (3m list), z (3m list), ok (m list), ts)``."""
     obj = unpack(payload)

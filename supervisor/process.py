@@ -108,16 +108,12 @@ class Supervisor:
             if why:
                 self.reject(why)
         elif tag == "cmd":
-            robot = wire.robot_of_key(key)
-            if not 1 <= robot <= self.recorder.sc.m:
-                self.reject("wrong robot")
-                return tag
             try:
-                k, v, w, p, x, _ts = wire.decode_cmd(payload, self.run, robot)
+                i, k, v, w, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
             except wire.Reject as r:
                 self.reject(str(r))
                 return tag
-            why = self.recorder.on_cmd(robot - 1, k, v, w, p, x)
+            why = self.recorder.on_cmd(i, k, v, w, p, x)
             if why:
                 self.reject(why)
         return tag

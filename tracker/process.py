@@ -11,7 +11,6 @@ clock, never waiting; each command acts from its arrival.
 from __future__ import annotations
 
 import os
-import sys
 import time
 
 import numpy as np
@@ -126,16 +125,12 @@ class Tracker:
         self.truth_pub.put(wire.encode_truth(run, k, q, z, ok, ts))
 
     def decode_cmd(self, key, payload):
-        robot = wire.robot_of_key(key)
-        if not 1 <= robot <= self.sc.m:
-            self.reject("wrong robot")
-            return None
+        """``(robot0, k, v, omega)`` of a command, or None (counted)."""
         try:
-            k, v, w, _p, _x, _ts = wire.decode_cmd(payload, self.run, robot)
+            return wire.decode_cmd_on(key, payload, self.run, self.sc.m)[:4]
         except wire.Reject as r:
             self.reject(str(r))
             return None
-        return robot - 1, k, v, w
 
     def handle(self, ev, running=True):
         """Non-command events during a run; raises Stop on abort or signal."""
@@ -280,14 +275,5 @@ class Tracker:
 
 
 def main(args):
-    session = node.open_session(connect=args.connect)
-    tracker = None
-    try:
-        tracker = Tracker(session, args.fleet)
-        print(f"formation tracker: fleet {args.fleet!r}, connected to {', '.join(args.connect)}",
-              file=sys.stderr, flush=True)
-        return tracker.loop()
-    finally:
-        if tracker is not None:
-            tracker.close()
-        session.close()
+    return node.serve(args.connect, lambda s: Tracker(s, args.fleet),
+                      f"formation tracker: fleet {args.fleet!r}, connected to {', '.join(args.connect)}")
