@@ -68,11 +68,9 @@ class Agent:
     def prepare(self, run, cfg):
         """Take part in a new run. A bad configuration is refused and leaves any current run alone."""
         try:
-            if not isinstance(cfg, dict):
-                raise ConfigError("prepare message carries no configuration")
-            cfg = config.with_overrides(cfg)
+            cfg = config.from_wire(cfg)
             sc = scenario.build(cfg)
-        except (ConfigError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        except ConfigError as exc:
             self.reject("bad config")
             self.ack(run, f"agent {self.id}: bad configuration: {exc}")
             return

@@ -289,6 +289,18 @@ def load(path, extra_tables=()) -> dict:
     return resolve(read_raw(path), extra_tables)
 
 
+def from_wire(obj) -> dict:
+    """A configuration received in a message, validated again: any problem is a ConfigError."""
+    if not isinstance(obj, dict):
+        raise ConfigError("the message carries no configuration")
+    try:
+        return with_overrides(obj)
+    except ConfigError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ConfigError(f"malformed configuration: {exc!r}") from None
+
+
 def with_overrides(cfg: dict, **tables) -> dict:
     """A deep copy of a resolved config with some tables' keys replaced, re-validated."""
     raw = copy.deepcopy(cfg)

@@ -159,6 +159,28 @@ class Supervisor:
             raise RunFailed("; ".join(str(b) for b in bad))
 
     # ------------------------------------------------------------ one run
+    def _handshake(self, run, cfg, needed):
+        """Prepare (until every participant is ready), then hand the tracker the perturbations."""
+        prepare = wire.pack({"r": run, "op": "prepare", "cfg": cfg})
+        self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
+                   PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready")),
+                   resend=lambda: self.run_pub.put(prepare))
+        self._check_errors(needed)
+        seq = uuid.uuid4().hex[:6]          # the tracker answers each perturb message by its seq
+        perturb = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": cfg["perturbation"]})
+        self._wait(lambda: self._perturb_answer(seq) is not None, PREPARE_TIMEOUT,
+                   lambda: "the tracker to take the perturbations", resend=lambda: self.perturb_pub.put(perturb))
+        answer = self._perturb_answer(seq)
+        if answer["op"] == "perturb-error":
+            raise RunFailed(f"tracker refused the perturbations: {answer.get('why')}")
+
+    def _perturb_answer(self, seq):
+        got = self.replies.get(("tracker", 0), {})
+        for op in ("perturb-ack", "perturb-error"):
+            if op in got and got[op].get("seq") == seq:
+                return got[op]
+        return None
+
     def run_config(self, cfg, out_dir, wait_alive=WAIT_ALIVE):
         """Run one resolved config on the live system; writes out_dir; returns the summary."""
         sc = scenario.build(cfg)
@@ -176,21 +198,7 @@ class Supervisor:
         tracker_done = {}
         interrupted = False
         try:
-            prepare = wire.pack({"r": run, "op": "prepare", "cfg": cfg})
-            self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
-                       PREPARE_TIMEOUT,
-                       lambda: "ready from " + self._names(self._missing(needed, "ready")),
-                       resend=lambda: self.run_pub.put(prepare))
-            self._check_errors(needed)
-            seq = uuid.uuid4().hex[:6]
-            perturb = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": cfg["perturbation"]})
-            answer = lambda: next((m for op in ("perturb-ack", "perturb-error")  # noqa: E731
-                                   if (m := self.replies.get(("tracker", 0), {}).get(op)) and m.get("seq") == seq),
-                                  None)
-            self._wait(lambda: answer() is not None, PREPARE_TIMEOUT,
-                       lambda: "the tracker to take the perturbations", resend=lambda: self.perturb_pub.put(perturb))
-            if answer().get("op") == "perturb-error":
-                raise RunFailed("tracker refused the perturbations: " + str(answer().get("why")))
+            self._handshake(run, cfg, needed)
             time.sleep(0.05)                 # let subscriptions settle everywhere before frame 0
             self.t_run = time.perf_counter()
             self.run_pub.put(wire.pack({"r": run, "op": "start"}))

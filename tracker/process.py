@@ -57,10 +57,8 @@ class Tracker:
     def prepare(self, run, cfg):
         """Set up a new run. A bad configuration is refused and leaves the current set-up alone."""
         try:
-            if not isinstance(cfg, dict):
-                raise ConfigError("prepare message carries no configuration")
-            sc = scenario.build(config.with_overrides(cfg))
-        except (ConfigError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            sc = scenario.build(config.from_wire(cfg))
+        except ConfigError as exc:
             self.reject("bad config")
             self.stats_pub.put(wire.pack({"r": run, "op": "error", **node.identity("tracker", 0),
                                           "why": f"tracker: bad configuration: {exc}"}))
