@@ -1,0 +1,84 @@
+"""`formation run` stops everything it started: on Ctrl-C, and when a child dies."""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import time
+
+from runtime_helpers import ROOT, formation_cmd, summary, write_config
+
+LONG = """
+[experiment]
+name = "long"
+duration = 600.0
+fleet = "{fleet}"
+[topology]
+preset = "E"
+[[initial]]
+robot = 1
+offset = [-0.1, 0.05, 0.0]
+"""
+
+
+def _children_of_port(port):
+    """PIDs of live processes whose command line names this endpoint's port."""
+    out = subprocess.run(["pgrep", "-f", f"127.0.0.1:{port}"], capture_output=True, text=True).stdout
+    pids = []
+    for pid in map(int, out.split()):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    pids.append(pid)
+        except OSError:
+            pass
+    return pids
+
+
+def _start(tmp_path, fleet):
+    cfg = write_config(tmp_path / "long.toml", LONG.format(fleet=fleet))
+    p = subprocess.Popen(formation_cmd("run", "--config", cfg, "--out", tmp_path / "out"), cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    port = None
+    t_end = time.monotonic() + 30
+    line = ""
+    while time.monotonic() < t_end and port is None:
+        line = p.stderr.readline()
+        m = re.search(r"router tcp/127\.0\.0\.1:(\d+)", line)
+        if m:
+            port = int(m.group(1))
+    assert port, f"no router line: {line!r}"
+    while time.monotonic() < t_end:          # wait until frames are running
+        if "frame" in p.stderr.readline():
+            break
+    return p, port
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path):
+    p, port = _start(tmp_path, "l1")
+    assert len(_children_of_port(port)) >= 6           # router, tracker, 4 agents, supervisor
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=30)
+    assert p.returncode == 130
+    assert _children_of_port(port) == []
+    s = summary(tmp_path / "out")
+    assert s["error"].startswith("interrupted") and not s["complete"]
+    import numpy as np
+    xi = np.load(tmp_path / "out" / "record.npz")["xi"]
+    recorded = int(np.isfinite(xi).all(axis=(1, 2)).sum())
+    assert 0 < recorded < 18000                         # what was recorded before Ctrl-C is kept
+    assert s["missing_frames"]["1"] == 18000 - int(np.isfinite(xi[:, 0]).all(axis=1).sum())
+
+
+def test_a_dead_child_ends_the_run_and_nothing_is_left(tmp_path):
+    p, port = _start(tmp_path, "l2")
+    agent = next(pid for pid in _children_of_port(port)
+                 if "--id 3 " in open(f"/proc/{pid}/cmdline").read().replace("\0", " "))
+    os.kill(agent, signal.SIGKILL)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "agent3 exited" in err
+    assert _children_of_port(port) == []
+    s = summary(tmp_path / "out")
+    assert "agent 3" in s["error"]
