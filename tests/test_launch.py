@@ -50,7 +50,7 @@ def _start(tmp_path, fleet):
             port = int(m.group(1))
     assert port, f"no router line: {line!r}"
     while time.monotonic() < t_end:          # wait until frames are running
-        if "frame" in p.stderr.readline():
+        if re.search(r"frame \d+/\d+", p.stderr.readline()):    # the supervisor's progress line
             break
     return p, port
 
