@@ -187,7 +187,8 @@ class Supervisor:
         m = sc.m
         realtime = cfg["experiment"]["mode"] == "realtime"
         needed = [("tracker", 0)] + [("agent", i) for i in range(1, m + 1)]
-        absent = lambda: self._names([w for w in needed if w not in self.alive])  # noqa: E731
+        absent = lambda: (self._names([w for w in needed if w not in self.alive])  # noqa: E731
+                          + f" (alive on fleet {self.fleet!r} through the same router?)")
         self._wait(lambda: all(w in self.alive for w in needed), wait_alive, absent)
 
         run = uuid.uuid4().hex[:8]
