@@ -7,17 +7,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
 from .config import ConfigError
 
 EXIT_CONFIG = 2
-
-
-def _env(name, default=None):
-    return os.environ.get(name, default)
 
 
 def _progress(prefix):

@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import platform
 
 import numpy as np
 
@@ -162,7 +161,3 @@ def write_all(out_dir, rec: Record, summary: dict, figures=True):
     if figures:
         write_figures(out_dir, rec, summary["config"]["experiment"]["name"])
     write_summary(out_dir, summary)
-
-
-def host_info() -> dict:
-    return {"host": platform.node(), "pid": os.getpid()}

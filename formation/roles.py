@@ -54,13 +54,6 @@ def _required(p, flag, env, type=str, help=""):
                    help=f"{help} [{env}]")
 
 
-def _fleet_name(text):
-    import re
-    if not re.match(r"^[A-Za-z0-9_\-]+$", text):
-        raise argparse.ArgumentTypeError("letters, digits, '-' or '_' only")
-    return text
-
-
 def cmd_router(args):
     from . import node
     return node.run_router(args.listen, args.connect)

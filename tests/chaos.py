@@ -17,7 +17,6 @@ import sys
 import time
 
 import msgpack
-import zenoh
 
 from formation import node, wire
 

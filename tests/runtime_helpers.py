@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -85,9 +84,3 @@ class LiveSystem:
                 p.kill()
                 codes[name] = p.wait()
         return codes
-
-
-def env_without_display():
-    env = dict(os.environ)
-    env.pop("DISPLAY", None)
-    return env

@@ -38,7 +38,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 FAMILY = "fmt"                       # every namespace name starts with fmt<pid>-
 _NAME_RE = re.compile(rf"^{FAMILY}(\d+)-")
