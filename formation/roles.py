@@ -76,6 +76,11 @@ def cmd_supervisor(args):
     return main(args)
 
 
+def cmd_perturb(args):
+    from formation.supervisor.inject import main
+    return main(args)
+
+
 def cmd_run(args):
     from . import launch
     return launch.main(args)
@@ -106,6 +111,18 @@ def add_parsers(sub):
     s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
                    help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")
     s.set_defaults(func=cmd_supervisor)
+
+    q = sub.add_parser("perturb", help="move a robot during a live run (realtime experiments)")
+    _connect(q)
+    _fleet(q)
+    q.add_argument("--robot", type=int, required=True, help="robot id, 1-based")
+    where = q.add_mutually_exclusive_group(required=True)
+    where.add_argument("--offset", type=float, nargs=3, metavar=("DX", "DY", "DTHETA"),
+                       help="from its current pose (m, m, rad)")
+    where.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "THETA"), help="absolute pose")
+    q.add_argument("--at", type=float, default=0.0,
+                   help="experiment time (s) from which it applies; default 0 = the next frame")
+    q.set_defaults(func=cmd_perturb)
 
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
     _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")

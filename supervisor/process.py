@@ -226,7 +226,7 @@ class Supervisor:
             self.events.append({"wall_s": None, "event": str(exc) or "interrupted"})
         summary = self._summary(sc, needed, tracker_done, error, wall, time.perf_counter() - t_wall)
         results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
-        self.run, self.recorder, self.t_run = None, None, None
+        self.run, self.current, self.recorder, self.t_run = None, None, None, None
         if interrupted:
             raise KeyboardInterrupt
         return summary

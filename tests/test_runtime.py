@@ -218,3 +218,32 @@ def test_run_rejects_bad_config_before_starting(tmp_path):
     assert p.returncode == 2
     assert p.stderr.strip().count("\n") == 0 and "gains.kp" in p.stderr
     assert not (tmp_path / "bad" / "logs").exists()
+
+
+def test_live_perturbation_in_realtime(tmp_path):
+    """`formation perturb` moves a robot during a realtime run; the tracker applies it at once."""
+    system = LiveSystem(tmp_path, agents=4, fleet="t5")
+    try:
+        text = SMOKE.replace("duration = 4.0", "duration = 5.0").replace(
+            'name = "smoke"\n', 'name = "smoke"\nmode = "realtime"\n')
+        cfg = write_config(tmp_path / "p.toml", text.format(fleet="t5"))
+        idle = run_cli("perturb", "--connect", system.endpoint, "--fleet", "t5", "--robot", "2",
+                       "--offset", "0", "0.15", "0", check=False, timeout=30)
+        assert idle.returncode == 1 and "no run in progress" in idle.stderr
+        sup = system.supervisor_async(cfg, tmp_path / "p")
+        time.sleep(3.5)
+        p = run_cli("perturb", "--connect", system.endpoint, "--fleet", "t5", "--robot", "2",
+                    "--offset", "0", "0.15", "0", timeout=30)
+        assert "robot 2 moved by [0.0, 0.15, 0.0]" in p.stdout
+        out, err = sup.communicate(timeout=40)
+        assert sup.returncode == 0, out + err
+        s = summary(tmp_path / "p")
+        applied = s["tracker"]["perturbations_applied"]
+        assert [a["robot"] for a in applied] == [2]
+        import numpy as np
+        rec = np.load(tmp_path / "p" / "record.npz")
+        k = applied[0]["frame"]
+        jump = rec["pose_true"][k, 1] - rec["pose_true"][k - 1, 1]
+        assert 0.14 < jump[1] < 0.16 and 0 < k < s["frames"]          # y moved by 0.15 m at that frame
+    finally:
+        system.stop()
