@@ -75,7 +75,7 @@ class LiveSystem:
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        t_end = time.monotonic() + 5
+        t_end = time.monotonic() + 15      # closing sessions can be slow on a loaded 2-core machine
         codes = {}
         for name, p in self.procs.items():
             try:
