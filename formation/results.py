@@ -41,6 +41,13 @@ def bandwidth(sc: Scenario, published_msgs, published_bytes, link_msgs, link_byt
     }
 
 
+def per_pair_terms(m, per_pair) -> dict | None:
+    """``{"i-j": term}`` of P_form for i < j (1-based), or None past PLOT_MAX_ROBOTS robots."""
+    if m > PLOT_MAX_ROBOTS:
+        return None
+    return {f"{i + 1}-{j + 1}": float(x) for (i, j), x in zip(zip(*np.triu_indices(m, 1)), per_pair)}
+
+
 def summarize(rec: Record, sc: Scenario, **extra) -> dict:
     """The summary dict of a recorded run; ``extra`` keys are added as given."""
     e = sc.cfg["experiment"]
@@ -54,8 +61,7 @@ def summarize(rec: Record, sc: Scenario, **extra) -> dict:
         "robots": sc.m,
         "frame_period": sc.dt,
         "per_robot": [float(x) for x in per_robot],
-        "per_pair": {f"{i + 1}-{j + 1}": float(x)
-                     for (i, j), x in zip(zip(*np.triu_indices(sc.m, 1)), per_pair)} if sc.m <= 64 else None,
+        "per_pair": per_pair_terms(sc.m, per_pair),
         "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
         "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes),
         "latency_ms": None,

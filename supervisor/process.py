@@ -17,7 +17,7 @@ import sys
 import time
 import uuid
 
-from formation import node, results, scenario, wire
+from formation import node, results, scenario, topology, wire
 
 from .recorder import Recorder, percentiles
 
@@ -292,8 +292,7 @@ class Supervisor:
             "mode": sc.cfg["experiment"]["mode"],
             "run_id": self.run,
             "error": error,
-            "topology": {"label": scenario.topology_label(sc.cfg), "edges": [f"{j + 1}->{i + 1}"
-                         for i, j in zip(sc.receivers, sc.senders)]},
+            "topology": {"label": scenario.topology_label(sc.cfg), "edges": topology.edges(sc.A)},
             "bandwidth": self.recorder.bandwidth(agent_stats),
             "latency_ms": {"pose_to_command": percentiles(done.get("lat_cmd_ms")),
                            "error_delivery": percentiles(lat_err)},

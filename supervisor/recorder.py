@@ -80,8 +80,7 @@ class Recorder:
         return {"P_ind": pind, "P_form": pform,
                 "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
                 "per_robot": [float(x) for x in per_robot],
-                "per_pair": {f"{i + 1}-{j + 1}": float(x)
-                             for (i, j), x in zip(zip(*np.triu_indices(sc.m, 1)), per_pair)} if sc.m <= 64 else None,
+                "per_pair": results.per_pair_terms(sc.m, per_pair),
                 "missing_frames": {str(i + 1): int((~self.have_cmd[:, i]).sum()) for i in range(sc.m)
                                    if not self.have_cmd[:, i].all()},
                 "complete": self.complete()}
