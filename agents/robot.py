@@ -28,8 +28,7 @@ class RobotBrain:
         c = sc.comm
         self.share, self.delay, self.loss = c["share_every"], c["delay_frames"], c["loss"]
         self.wmax, self.axle = sc.limits
-        _, rd0, _ = sc.reference.at(0.0)
-        self.zeta = controller.initial_zeta(rd0[robot:robot + 1])
+        self.zeta = controller.initial_zeta(sc.reference.at_robot(0.0, robot)[1])
         self.est = None
         self.last_cmd = (np.zeros(1), np.zeros(1))
         self.next_k = 0                      # lockstep: the frame expected next
@@ -59,13 +58,12 @@ class RobotBrain:
         if not ok and self.est is not None:
             z, _, _ = unicycle.step(self.est, self.last_cmd[0], self.last_cmd[1], sc.dt, self.wmax, self.axle)
         self.est = z
-        r, rd, rdd = sc.reference.at(k * sc.dt)
-        i = self.i
-        xi = controller.tracking_error(z, self.zeta, r[i:i + 1], rd[i:i + 1])
+        r, rd, rdd = sc.reference.at_robot(k * sc.dt, self.i)
+        xi = controller.tracking_error(z, self.zeta, r, rd)
         out = []
         if exchange.publishes(k, self.share):
             out.append(("error", k, xi[0]))
-        self.pending = (k, z, xi, rdd[i:i + 1])
+        self.pending = (k, z, xi, rdd)
         if self.realtime:
             self._take_newest(k)
         cmd = self._try_command()

@@ -141,6 +141,12 @@ class Reference:
         rdd = np.broadcast_to(cdd, r.shape)
         return r, rd, rdd
 
+    def at_robot(self, t: float, i: int):
+        """``(r, r', r'')`` of robot i alone (0-based), each ``(1, 2)``: what one agent needs per frame,
+        without building the whole fleet's ``(m, 2)`` arrays (the same floats as a row of :meth:`at`)."""
+        c, cd, cdd = self.path.at(t)
+        return self.offsets[i:i + 1] + c, cd[None, :], cdd[None, :]
+
     def pose0(self) -> np.ndarray:
         """Reference poses ``(m, 3)`` at t = 0, heading along r'(0)."""
         r, rd, _ = self.at(0.0)
