@@ -59,6 +59,14 @@ pose = [0.1, 0.6, 3.0]
 """
 
 
+def _smoke(fleet, duration=4.0, realtime=False):
+    """SMOKE for a fleet, with another duration and, if asked, in realtime."""
+    text = SMOKE.replace("duration = 4.0", f"duration = {duration}")
+    if realtime:
+        text = text.replace('name = "smoke"\n', 'name = "smoke"\nmode = "realtime"\n')
+    return text.format(fleet=fleet)
+
+
 def _close(a, b, rel=1e-9):
     return abs(a - b) <= rel * max(abs(b), 1e-300)
 
@@ -116,8 +124,7 @@ def test_delivered_bytes_follow_topology(live, tmp_path, preset, edges):
 
 
 def test_garbage_on_every_key_is_counted_and_dropped(live, tmp_path):
-    text = SMOKE.replace("duration = 4.0", "duration = 12.0")
-    cfg = write_config(tmp_path / "g.toml", text.format(fleet=live.fleet))
+    cfg = write_config(tmp_path / "g.toml", _smoke(live.fleet, 12.0))
     chaos = subprocess.Popen([sys.executable, str(ROOT / "tests" / "chaos.py"), live.endpoint, live.fleet, "8", "4"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
@@ -147,14 +154,14 @@ def test_garbage_on_every_key_is_counted_and_dropped(live, tmp_path):
 def test_missing_agent_is_named_and_never_hangs(tmp_path):
     system = LiveSystem(tmp_path, agents=3, fleet="t2")
     try:
-        cfg = write_config(tmp_path / "m.toml", SMOKE.format(fleet="t2"))
+        cfg = write_config(tmp_path / "m.toml", _smoke("t2"))
         t0 = time.monotonic()
         p = system.supervisor(cfg, tmp_path / "m", wait=3, timeout=30)
         assert p.returncode == 1
         assert "agent 4" in p.stderr and time.monotonic() - t0 < 20
         # now start agent 4, then kill agent 2 in the middle of a lockstep run
         system._spawn("agent4", "agent", "--id", 4, "--connect", system.endpoint, "--fleet", "t2")
-        long = write_config(tmp_path / "l.toml", SMOKE.replace("duration = 4.0", "duration = 600.0").format(fleet="t2"))
+        long = write_config(tmp_path / "l.toml", _smoke("t2", 600.0))
         sup = system.supervisor_async(long, tmp_path / "l")
         time.sleep(4.0)
         system.kill("agent2")
@@ -169,11 +176,8 @@ def test_missing_agent_is_named_and_never_hangs(tmp_path):
 
 
 def test_realtime_close_to_lockstep_and_reports_latency(tmp_path):
-    text = SMOKE.replace("duration = 4.0", "duration = 6.0").format(fleet="t3")
-    cfg_rt = write_config(tmp_path / "rt.toml", text.replace("[topology]", 'mode = "realtime"\n[topology]')
-                          .replace('name = "smoke"\n', 'name = "smoke"\nmode = "realtime"\n').replace(
-                              'mode = "realtime"\n[topology]', "[topology]"))
-    cfg_ls = write_config(tmp_path / "ls.toml", text)
+    cfg_rt = write_config(tmp_path / "rt.toml", _smoke("t3", 6.0, realtime=True))
+    cfg_ls = write_config(tmp_path / "ls.toml", _smoke("t3", 6.0))
     t0 = time.monotonic()
     run_cli("run", "--config", cfg_rt, "--out", tmp_path / "rt", timeout=60)
     elapsed = time.monotonic() - t0
@@ -193,9 +197,7 @@ def test_realtime_close_to_lockstep_and_reports_latency(tmp_path):
 def test_realtime_killed_agent_others_finish(tmp_path):
     system = LiveSystem(tmp_path, agents=4, fleet="t4")
     try:
-        text = SMOKE.replace("duration = 4.0", "duration = 6.0").replace(
-            'name = "smoke"\n', 'name = "smoke"\nmode = "realtime"\n')
-        cfg = write_config(tmp_path / "k.toml", text.format(fleet="t4"))
+        cfg = write_config(tmp_path / "k.toml", _smoke("t4", 6.0, realtime=True))
         sup = system.supervisor_async(cfg, tmp_path / "k")
         time.sleep(4.0)                    # ~2.5 s into the run after start-up
         system.kill("agent3")
@@ -224,9 +226,7 @@ def test_live_perturbation_in_realtime(tmp_path):
     """`formation perturb` moves a robot during a realtime run; the tracker applies it at once."""
     system = LiveSystem(tmp_path, agents=4, fleet="t5")
     try:
-        text = SMOKE.replace("duration = 4.0", "duration = 5.0").replace(
-            'name = "smoke"\n', 'name = "smoke"\nmode = "realtime"\n')
-        cfg = write_config(tmp_path / "p.toml", text.format(fleet="t5"))
+        cfg = write_config(tmp_path / "p.toml", _smoke("t5", 5.0, realtime=True))
         idle = run_cli("perturb", "--connect", system.endpoint, "--fleet", "t5", "--robot", "2",
                        "--offset", "0", "0.15", "0", check=False, timeout=30)
         assert idle.returncode == 1 and "no run in progress" in idle.stderr
