@@ -175,4 +175,5 @@ class Agent:
 
 def main(args):
     return node.serve(args.connect, lambda s: Agent(s, args.fleet, args.id),
-                      f"formation agent {args.id}: fleet {args.fleet!r}, connected to {', '.join(args.connect)}")
+                      f"formation agent {args.id}: fleet {args.fleet!r}, connected to {', '.join(args.connect)}",
+                      keys=getattr(args, "keys", None), name=f"agent-{args.id}")

@@ -99,13 +99,26 @@ class System:
                 p.wait()
 
 
-def run_system(config_path, out_dir, stream=sys.stderr) -> int:
-    """Launch everything for a run or sweep file; returns the supervisor's exit code."""
+def run_system(config_path, out_dir, stream=sys.stderr, secure=False) -> int:
+    """Launch everything for a run or sweep file; returns the supervisor's exit code.
+
+    ``secure``: throwaway keys (removed afterwards) and every role over mutual TLS.
+    """
     m, cfg = robots_needed(config_path)
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    keys = []
+    if secure:
+        import shutil
+        import tempfile
+
+        from . import security
+        keys_dir = tempfile.mkdtemp(prefix="formation-keys-")
+        cleanup_keys = lambda: shutil.rmtree(keys_dir, ignore_errors=True)  # noqa: E731
+        security.make_keys(keys_dir, m)
+        keys = ["--keys", keys_dir]
     system = System(out_dir)
     interrupted = []
 
@@ -114,15 +127,16 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        router = system.spawn("router", ["router", "--listen", endpoint])
+        router = system.spawn("router", ["router", "--listen", endpoint, *keys])
         wait_port(port, ROUTER_TIMEOUT, router)
-        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet])
+        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet, *keys])
         for i in range(1, m + 1):
-            system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet])
+            system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet, *keys])
         print(f"formation run: router {endpoint}, tracker, {m} agent(s), supervisor "
-              f"(logs in {system.logs})", file=stream, flush=True)
+              f"(logs in {system.logs}){', mutual TLS with throwaway keys' if secure else ''}",
+              file=stream, flush=True)
         sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),
-                                          "--connect", endpoint, "--wait", "30"], log=False)
+                                          "--connect", endpoint, "--wait", "30", *keys], log=False)
         reported = set()
         while sup.poll() is None:
             if interrupted:
@@ -146,16 +160,18 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
         system.stop()
         for s, h in old.items():
             signal.signal(s, h)
+        if secure:
+            cleanup_keys()
 
 
 def main(args):
     try:
-        return run_system(args.config, args.out)
+        return run_system(args.config, args.out, secure=getattr(args, "secure", False))
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
 
 
-def run_sweep(config_path, out_dir):
+def run_sweep(config_path, out_dir, secure=False):
     """``formation sweep`` on the distributed system: the supervisor runs every spec."""
-    return run_system(config_path, out_dir)
+    return run_system(config_path, out_dir, secure=secure)

@@ -22,8 +22,15 @@ _log_once = threading.Lock()
 _log_done = False
 
 
-def config(mode="peer", connect=(), listen=()) -> zenoh.Config:
-    """A Zenoh config with multicast scouting off and explicit endpoints."""
+def config(mode="peer", connect=(), listen=(), keys=None, name=None) -> zenoh.Config:
+    """A Zenoh config with multicast scouting off and explicit endpoints.
+
+    With ``keys`` (a folder from ``formation keys``) it speaks mutual TLS only, as identity
+    ``name``, and a router enforces the access-control policy (:mod:`formation.security`).
+    """
+    if keys:
+        from . import security
+        connect, listen = security.tls_endpoints(connect), security.tls_endpoints(listen)
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -32,17 +39,19 @@ def config(mode="peer", connect=(), listen=()) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if mode == "client":
         conf.insert_json5("connect/timeout_ms", "-1")
+    if keys:
+        security.apply(conf, keys, name, mode)
     return conf
 
 
-def open_session(connect=(), listen=(), mode="client") -> zenoh.Session:
+def open_session(connect=(), listen=(), mode="client", keys=None, name=None) -> zenoh.Session:
     """Open a session; clients retry connecting until the router is reachable."""
     global _log_done
     with _log_once:
         if not _log_done:
             zenoh.init_log_from_env_or("error")
             _log_done = True
-    return zenoh.open(config(mode, connect, listen))
+    return zenoh.open(config(mode, connect, listen, keys, name))
 
 
 class Inbox:
@@ -101,9 +110,9 @@ def close_quietly(*entities):
             pass
 
 
-def serve(connect, make, banner):
-    """Open a client session, build a role on it, run its event loop until a signal, close all."""
-    session = open_session(connect=connect)
+def serve(connect, make, banner, keys=None, name=None):
+    """Open a client session (as identity ``name`` with ``keys``), build a role on it, run its loop."""
+    session = open_session(connect=connect, keys=keys, name=name)
     role = None
     try:
         role = make(session)
@@ -115,13 +124,17 @@ def serve(connect, make, banner):
         session.close()
 
 
-def run_router(listen, connect=()):
-    """Run a Zenoh router until SIGINT/SIGTERM."""
-    session = open_session(connect=connect, listen=listen, mode="router")
+def run_router(listen, connect=(), keys=None):
+    """Run a Zenoh router until SIGINT/SIGTERM (with ``keys``: mutual TLS and access control)."""
+    session = open_session(connect=connect, listen=listen, mode="router", keys=keys, name="router")
     inbox = Inbox()
     inbox.on_signals()
+    if keys:
+        from . import security
+        listen, connect = security.tls_endpoints(listen), security.tls_endpoints(connect)
     print(f"formation router: listening on {', '.join(listen)}"
-          + (f", linked to {', '.join(connect)}" if connect else ""), flush=True)
+          + (f", linked to {', '.join(connect)}" if connect else "")
+          + (f", mutual TLS and access control from {keys}" if keys else ""), flush=True)
     try:
         while True:
             ev = inbox.get()

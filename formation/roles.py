@@ -8,6 +8,7 @@ Every flag may also come from the environment (the flag wins)::
     --id       FORMATION_ID        the agent's robot id (1-based)
     --config   FORMATION_CONFIG    the run (or sweep) configuration file
     --out      FORMATION_OUT       output folder
+    --keys     FORMATION_KEYS      keys folder (``formation keys``): mutual TLS as this role's identity
 """
 from __future__ import annotations
 
@@ -47,6 +48,11 @@ def _fleet(p):
                    help="key namespace (formation/<fleet>/...) [FORMATION_FLEET, default demo]")
 
 
+def _keys(p, who):
+    p.add_argument("--keys", default=os.environ.get("FORMATION_KEYS") or None, metavar="DIR",
+                   help=f"keys folder from `formation keys`: speak mutual TLS only, as {who} [FORMATION_KEYS]")
+
+
 def _required(p, flag, env, type=str, help=""):
     """A flag that is required unless its environment variable is set (the flag wins)."""
     val = os.environ.get(env)
@@ -56,7 +62,7 @@ def _required(p, flag, env, type=str, help=""):
 
 def cmd_router(args):
     from . import node
-    return node.run_router(args.listen, args.connect)
+    return node.run_router(args.listen, args.connect, keys=args.keys)
 
 
 def cmd_tracker(args):
@@ -91,23 +97,27 @@ def add_parsers(sub):
     r.add_argument("--listen", action=_Endpoints, default=_env_list("FORMATION_LISTEN", DEFAULT_LISTEN),
                    metavar="ENDPOINT", help=f"endpoint(s) to listen on [FORMATION_LISTEN, default {DEFAULT_LISTEN}]")
     _connect(r, default=None, help_text="other routers to link to (several sites)")
+    _keys(r, "`router`, enforcing the access-control rules of the folder")
     r.set_defaults(func=cmd_router)
 
     t = sub.add_parser("tracker", help="the lab: robot bodies and camera")
     _connect(t)
     _fleet(t)
+    _keys(t, "`tracker`")
     t.set_defaults(func=cmd_tracker)
 
     a = sub.add_parser("agent", help="one robot: compensator and coupled law")
     _required(a, "--id", "FORMATION_ID", type=int, help="robot id, 1-based")
     _connect(a)
     _fleet(a)
+    _keys(a, "`agent-<id>`")
     a.set_defaults(func=cmd_agent)
 
     s = sub.add_parser("supervisor", help="run an experiment (or a sweep) on the live system")
     _required(s, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
     _required(s, "--out", "FORMATION_OUT", help="output folder")
     _connect(s)
+    _keys(s, "`supervisor`")
     s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
                    help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")
     s.set_defaults(func=cmd_supervisor)
@@ -115,6 +125,7 @@ def add_parsers(sub):
     q = sub.add_parser("perturb", help="move a robot during a live run (realtime experiments)")
     _connect(q)
     _fleet(q)
+    _keys(q, "`supervisor` (only the supervisor may perturb)")
     q.add_argument("--robot", type=int, required=True, help="robot id, 1-based")
     where = q.add_mutually_exclusive_group(required=True)
     where.add_argument("--offset", type=float, nargs=3, metavar=("DX", "DY", "DTHETA"),
@@ -127,4 +138,9 @@ def add_parsers(sub):
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
     _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
     _required(n, "--out", "FORMATION_OUT", help="output folder")
+    n.add_argument("--secure", action="store_true",
+                   help="throwaway keys for this run: every role over mutual TLS, the router enforcing access control")
     n.set_defaults(func=cmd_run)
+
+    from . import security
+    security.add_keys_parser(sub)

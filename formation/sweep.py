@@ -590,7 +590,7 @@ def _distributed(args):
     agents once, and the supervisor runs every spec, writing ``D/runs/<name>/`` and the sweep
     outputs itself. Returns its exit code."""
     from . import launch
-    return launch.run_sweep(args.config, args.out)
+    return launch.run_sweep(args.config, args.out, secure=getattr(args, "secure", False))
 
 
 def cmd_sweep(args):
@@ -619,6 +619,8 @@ def add_sweep_parser(sub):
     p.add_argument("--runner", choices=("distributed", "reference"), default="distributed",
                    help="distributed: the Zenoh system (formation.launch); reference: in-process oracle")
     p.add_argument("--no-figures", action="store_true", help="skip the sweep figures")
+    p.add_argument("--secure", action="store_true",
+                   help="distributed runner: throwaway keys, every role over mutual TLS with access control")
     p.add_argument("--no-run-figures", action="store_true",
                    help="skip each run's paths.png / errors.png (reference runner)")
     p.set_defaults(func=cmd_sweep)

@@ -36,7 +36,7 @@ def current_run(session, fleet):
 def main(args):
     item = {"t": float(args.at), "robot": args.robot}
     item["offset" if args.offset is not None else "pose"] = list(args.offset if args.offset is not None else args.pose)
-    session = node.open_session(connect=args.connect)
+    session = node.open_session(connect=args.connect, keys=getattr(args, "keys", None), name="supervisor")
     inbox = node.Inbox()
     sub = None
     try:

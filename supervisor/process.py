@@ -325,7 +325,7 @@ def main(args):
         cfg = config_mod.resolve(raw)
         fleet = cfg["experiment"]["fleet"]
     results.prepare_out(args.out)
-    session = node.open_session(connect=args.connect)
+    session = node.open_session(connect=args.connect, keys=getattr(args, "keys", None), name="supervisor")
     sup = None
     try:
         sup = Supervisor(session, fleet)

@@ -274,4 +274,5 @@ class Tracker:
 
 def main(args):
     return node.serve(args.connect, lambda s: Tracker(s, args.fleet),
-                      f"formation tracker: fleet {args.fleet!r}, connected to {', '.join(args.connect)}")
+                      f"formation tracker: fleet {args.fleet!r}, connected to {', '.join(args.connect)}",
+                      keys=getattr(args, "keys", None), name="tracker")
