@@ -6,7 +6,8 @@ Keys (DESIGN section 8), ``<i>`` the 1-based robot id::
     formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k)
     formation/<fleet>/robot/<i>/cmd      agent i -> tracker      CMD    (v, omega), and for the
                                                                  record the pose used and xi_i(k)
-    formation/<fleet>/truth              tracker -> supervisor   TRUTH  true and measured poses
+    formation/<fleet>/truth              tracker -> supervisor   TRUTH  true and measured poses, and
+                                                                 the commands the tracker applied
     formation/<fleet>/config             supervisor queryable: the current run's resolved config
     formation/<fleet>/run                supervisor -> all: prepare / start / end / abort
     formation/<fleet>/perturb            supervisor -> tracker: perturbations to apply
@@ -104,10 +105,12 @@ def encode_cmd(run, k, i, v, w, pose, xi, ts):
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
-def encode_truth(run, k, q, z, ok, ts):
-    """``q``/``z`` are ``(m, 3)`` arrays (true / measured), ``ok`` ``(m,)`` bools."""
+def encode_truth(run, k, q, z, ok, ts, cmd, applied):
+    """``q``/``z`` are ``(m, 3)`` arrays (true / measured), ``ok`` ``(m,)`` bools; ``cmd`` ``(m, 2)``
+    the (v, omega) the tracker applied for frame k where ``applied`` ``(m,)`` (0 elsewhere)."""
     return _packer.pack({"r": run, "k": k, "q": q.ravel().tolist(), "z": z.ravel().tolist(),
-                         "ok": [bool(b) for b in ok], "ts": ts})
+                         "ok": [bool(b) for b in ok], "c": cmd.ravel().tolist(),
+                         "ca": [bool(b) for b in applied], "ts": ts})
 
 
 def error_size(run, k) -> int:
@@ -203,16 +206,21 @@ def decode_cmd_on(key, payload, run, m):
     return (robot - 1, *decode_cmd(payload, run, robot))
 
 
+def _bools(obj, key, n):
+    v = obj.get(key)
+    if type(v) is not list or len(v) != n or any(type(b) is not bool for b in v):
+        raise Reject(f"bad {key}")
+    return v
+
+
 def decode_truth(payload, run, m):
-    """-> ``(k, q (3m list), z (3m list), ok (m list), ts)``."""
+    """-> ``(k, q (3m list), z (3m list), ok (m list), ts, cmd (2m list), applied (m list))``."""
     obj = unpack(payload)
     k = _header(obj, run, None)
     q = _floats(obj, "q", 3 * m)
     z = _floats(obj, "z", 3 * m)
-    ok = obj.get("ok")
-    if type(ok) is not list or len(ok) != m or any(type(b) is not bool for b in ok):
-        raise Reject("bad ok")
-    return k, q, z, ok, _float(obj, "ts")
+    ok = _bools(obj, "ok", m)
+    return k, q, z, ok, _float(obj, "ts"), _floats(obj, "c", 2 * m), _bools(obj, "ca", m)
 
 
 def decode_control(payload) -> dict:

@@ -100,11 +100,11 @@ class Supervisor:
             self.replies.setdefault(who, {})[msg.get("op")] = msg
         elif tag == "truth":
             try:
-                k, q, z, ok, _ts = wire.decode_truth(payload, self.run, self.recorder.sc.m)
+                k, q, z, ok, _ts, c, ca = wire.decode_truth(payload, self.run, self.recorder.sc.m)
             except wire.Reject as r:
                 self.reject(str(r))
                 return tag
-            why = self.recorder.on_truth(k, q, z, ok)
+            why = self.recorder.on_truth(k, q, z, ok, c, ca)
             if why:
                 self.reject(why)
         elif tag == "cmd":
@@ -300,6 +300,7 @@ class Supervisor:
             "rejected_by_reason": rejected,
             "rejected_by_process": by_who,
             "lost_messages": int(sum(s.get("lost", 0) for s in agent_stats.values())),
+            "commands_not_as_applied": self.recorder.cmd_not_applied,
             "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
                                                   "perturbations_applied", "loop_wall_s") if k in done},
             "events": self.events,

@@ -1,7 +1,9 @@
 """What the supervisor records during a run, and the summary it makes of it (no I/O).
 
-Truth messages fill the true poses; each agent's command message fills its
-command, the pose it used and its published xi_i(k). References come from the
+Truth messages fill the true poses and the commands the tracker applied;
+each agent's command message fills the pose it used and its published xi_i(k)
+(and the command, until the tracker's word for that frame arrives: where the
+two differ the tracker's stands, and the difference is counted). References come from the
 scenario. Missing entries (a lost robot in realtime) stay NaN and are left out
 of the indicators, which are then computed over the frames present and marked
 incomplete.
@@ -36,26 +38,46 @@ class Recorder:
             self.rec.ref[k] = sc.reference.at(k * sc.dt)[0]
         self.have_truth = np.zeros(l, bool)
         self.have_cmd = np.zeros((l, m), bool)
+        self.have_applied = np.zeros((l, m), bool)
+        self.cmd_not_applied = 0            # command messages that differ from what the tracker applied
 
-    def on_truth(self, k, q, z, ok):
+    def on_truth(self, k, q, z, ok, cmd=None, applied=None):
+        """Frame k's poses, and ``cmd`` (2m list) where ``applied`` (m list): what the bodies got."""
         if k >= self.sc.frames or self.have_truth[k]:
             return "stale"
         m = self.sc.m
-        self.rec.pose_true[k] = np.asarray(q, dtype=float).reshape(m, 3)
-        self.rec.valid[k] = ok
+        r = self.rec
+        r.pose_true[k] = np.asarray(q, dtype=float).reshape(m, 3)
+        r.valid[k] = ok
         self.have_truth[k] = True
+        if cmd is None:
+            return None
+        c = np.asarray(cmd, dtype=float).reshape(m, 2)
+        a = np.asarray(applied, dtype=bool)
+        differ = a & self.have_cmd[k] & np.any(r.cmd[k] != c, axis=1)
+        r.cmd[k, a] = c[a]
+        r.zeta[k, a] = c[a, 0]
+        self.have_applied[k] = a
+        if differ.any():
+            self.cmd_not_applied += int(differ.sum())
+            return "cmd not as applied"
         return None
 
     def on_cmd(self, i, k, v, w, p, x):
         if k >= self.sc.frames or self.have_cmd[k, i]:
             return "stale"
         r = self.rec
-        r.cmd[k, i] = (v, w)
-        r.zeta[k, i] = v
+        why = None
+        if not self.have_applied[k, i]:
+            r.cmd[k, i] = (v, w)
+            r.zeta[k, i] = v
+        elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != w:
+            self.cmd_not_applied += 1
+            why = "cmd not as applied"
         r.pose_meas[k, i] = p
         r.xi[k, i] = x
         self.have_cmd[k, i] = True
-        return None
+        return why
 
     def complete(self) -> bool:
         return bool(self.have_truth.all() and self.have_cmd.all())

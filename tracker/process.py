@@ -4,9 +4,12 @@ Inputs:  ``formation/<fleet>/run``, ``perturb``, ``robot/*/cmd``.
 Outputs: ``robot/<i>/pose`` for every robot, ``truth``, ``stats/tracker/0``;
          liveliness token ``alive/tracker/0``.
 
-Lockstep: publish frame k, wait (with a timeout) for the command of frame k
-from every robot, step the bodies, next frame. Realtime: frames on the wall
-clock, never waiting; each command acts from its arrival.
+Lockstep: publish the poses of frame k, wait (with a timeout) for the command of
+frame k from every robot, publish the truth of frame k with the commands it is
+about to apply, step the bodies, next frame. Realtime: frames on the wall clock,
+never waiting; each command acts from its arrival, and the truth of frame k goes
+out at frame k+1 with the commands of frame k taken by then. So the supervisor
+records what the bodies lived, not what a command message claimed.
 """
 from __future__ import annotations
 
@@ -114,13 +117,16 @@ class Tracker:
         return None
 
     # ------------------------------------------------------------ frames
-    def publish_frame(self, k, q, z, ok):
+    def publish_poses(self, k, z, ok):
         ts = time.time()
         run = self.run
         pubs = self.pose_pubs
         for i in range(self.sc.m):
             pubs[i].put(wire.encode_pose(run, k, i + 1, z[i], ok[i], ts))
-        self.truth_pub.put(wire.encode_truth(run, k, q, z, ok, ts))
+
+    def publish_truth(self, k, q, z, ok, cmd, applied):
+        """True and measured poses of frame k and the commands applied for it (``cmd`` ``(m, 2)``)."""
+        self.truth_pub.put(wire.encode_truth(self.run, k, q, z, ok, time.time(), cmd, applied))
 
     def decode_cmd(self, key, payload):
         """``(robot0, k, v, omega)`` of a command, or None (counted)."""
@@ -142,13 +148,14 @@ class Tracker:
         sc, lab = self.sc, self.lab
         m = sc.m
         lat = []
-        v, w = np.zeros(m), np.zeros(m)
+        cmd = np.zeros((m, 2))
+        v, w = cmd[:, 0], cmd[:, 1]
         have = np.zeros(m, bool)
         get = self.inbox.get
         t_start = time.perf_counter()
         for k in range(sc.frames):
             q, z, ok = lab.frame(k)
-            self.publish_frame(k, q, z, ok)
+            self.publish_poses(k, z, ok)
             t_pub = time.perf_counter()
             have[:] = False
             n = 0
@@ -175,6 +182,7 @@ class Tracker:
                 n += 1
                 if len(lat) < SAMPLES_MAX:
                     lat.append(1000.0 * (time.perf_counter() - t_pub))
+            self.publish_truth(k, q, z, ok, cmd, have)
             lab.step(v, w)
         wall = time.perf_counter() - t_start
         return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "loop_wall_s": wall}
@@ -187,6 +195,7 @@ class Tracker:
         late = 0
         missing_cmds = 0
         got = np.zeros(m, bool)
+        cmd = np.zeros((m, 2))              # the commands taken for frame last_k, for its truth
         applied_k = np.full(m, -1)
         get = self.inbox.get
         t0 = time.perf_counter() + START_LEAD
@@ -204,6 +213,7 @@ class Tracker:
             lab.command(i, vi, wi, now - t0)
             if kc == last_k:
                 got[i] = True
+                cmd[i] = vi, wi
             sent = t_pub.get(kc)
             if sent is not None and len(lat) < SAMPLES_MAX:
                 lat.append(1000.0 * (now - sent))
@@ -221,6 +231,8 @@ class Tracker:
                     on_cmd(ev, time.perf_counter())
                 else:
                     self.handle(ev)
+            if last_k >= 0:
+                self.publish_truth(last_k, *frame, cmd, got)
             if k == sc.frames:
                 break
             if time.perf_counter() - deadline > dt:
@@ -228,12 +240,13 @@ class Tracker:
             if last_k >= 0:
                 missing_cmds += int(m - got.sum())
             got[:] = False
+            cmd[:] = 0.0
             lab.advance(k * dt)
-            q, z, ok = lab.frame(k)
+            frame = lab.frame(k)
             t_pub[k] = time.perf_counter()
             t_pub.pop(k - 30, None)
             last_k = k
-            self.publish_frame(k, q, z, ok)
+            self.publish_poses(k, frame[1], frame[2])
         missing_cmds += int(m - got.sum())
         return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "late_frames": late,
                 "missing_cmds": missing_cmds, "watchdog_stops": lab.watchdog_stops,
