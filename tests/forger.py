@@ -4,7 +4,7 @@
 
 With KEYS it connects with that folder's identity NAME (default agent-1), else over plain TCP. It
 asks the supervisor's ``config`` queryable for the run id (an agent may), follows the run's frames
-through the robots' error messages (an agent may subscribe to those), and for every error it sees
+through the robots' error messages (an agent may subscribe to those) until they stop, and for each
 publishes, with the right run id and frame: a command for robot 2 (v = 5 m/s), a pose for robot 3
 0.5 m off, and a truth message; every 10th time also an abort, a prepare of a made-up run and a
 perturbation of robot 1. Prints one JSON line: the run id, errors seen and messages forged.
@@ -40,10 +40,14 @@ def main(endpoint, fleet, seconds, keys=None, name="agent-1"):
         m = 4
         sub = inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/error", "error")
         put = session.put
+        t_last = time.monotonic()
         while time.monotonic() < t_end:
             ev = inbox.get(0.1)
             if ev is None:
+                if errors and time.monotonic() - t_last > 1.5:
+                    break                   # the run is over
                 continue
+            t_last = time.monotonic()
             try:
                 k = wire.decode_error(ev[2], run, wire.robot_of_key(ev[1]))[0]
             except wire.Reject:
