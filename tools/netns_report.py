@@ -18,6 +18,7 @@ P_ind/P_form/P_total are checked against ``formation reference`` on the same con
 
     sudo .venv/bin/python tools/netns_report.py                  # topologies A and B, 10 s each
     sudo .venv/bin/python tools/netns_report.py --topologies A B F --duration 20 --json report.json
+    sudo .venv/bin/python tools/netns_report.py --secure          # every role over mutual TLS (tls/...)
 
 Needs root and ``ip netns``. Nothing leaves the machine: the subnet exists only inside the
 namespaces, which are removed at the end (also on errors and Ctrl-C).
@@ -110,18 +111,28 @@ def _check_alive(procs):
 
 
 def measure(topologies=("A", "B"), duration=10.0, workdir=None, run_timeout=60.0, lab_prefix=None, log=print,
-            mode="lockstep"):
-    """Run the distributed system in namespaces once per topology; returns the report dict."""
+            mode="lockstep", secure=False):
+    """Run the distributed system in namespaces once per topology; returns the report dict.
+
+    ``secure``: keys made for the run (the router's certificate names its bridge address), every
+    role with ``--keys`` over ``tls/``, the router enforcing access control.
+    """
     exe = formation_exe()
     workdir = Path(workdir or tempfile.mkdtemp(prefix="netns-report-"))
     workdir.mkdir(parents=True, exist_ok=True)
     fleet = f"netns{os.getpid()}"
     report = {"machine": {"cores": os.cpu_count(), "kernel": platform.release(), "python": platform.python_version()},
-              "duration_s": float(duration), "mode": mode, "fleet": fleet, "workdir": str(workdir), "topologies": {}}
+              "duration_s": float(duration), "mode": mode, "fleet": fleet, "workdir": str(workdir),
+              "secure": bool(secure), "topologies": {}}
     t_all = time.monotonic()
     with netns_lab.Lab(HOSTS, prefix=lab_prefix) as lab:
         report["namespaces"] = {h: lab.ns(h) for h in HOSTS}
-        ep = f"tcp/{lab.ip('router')}:{PORT}"
+        ep = f"{'tls' if secure else 'tcp'}/{lab.ip('router')}:{PORT}"
+        keys = []
+        if secure:
+            subprocess.run([exe, "keys", "--out", str(workdir / "keys"), "--robots", str(len(AGENTS)),
+                            "--router-host", lab.ip("router")], check=True, capture_output=True, timeout=60)
+            keys = ["--keys", str(workdir / "keys")]
         procs = {}
 
         def spawn(host, argv):
@@ -129,11 +140,11 @@ def measure(topologies=("A", "B"), duration=10.0, workdir=None, run_timeout=60.0
             procs[host] = (lab.spawn(host, [exe, *argv], log=logf), logf)
             return procs[host][0]
 
-        spawn("router", ["router", "--listen", ep])
+        spawn("router", ["router", "--listen", ep, *keys])
         _wait_listening(lab, "router", PORT, *procs["router"], timeout=15.0)
-        spawn("tracker", ["tracker", "--connect", ep, "--fleet", fleet])
+        spawn("tracker", ["tracker", "--connect", ep, "--fleet", fleet, *keys])
         for i, a in enumerate(AGENTS, 1):
-            spawn(a, ["agent", "--id", str(i), "--connect", ep, "--fleet", fleet])
+            spawn(a, ["agent", "--id", str(i), "--connect", ep, "--fleet", fleet, *keys])
         report["started"] = {h: {"pid": p.pid, "netns": lab.ns(h), "ip": lab.ip(h)} for h, (p, _l) in procs.items()}
 
         for topo in topologies:
@@ -144,7 +155,7 @@ def measure(topologies=("A", "B"), duration=10.0, workdir=None, run_timeout=60.0
             t0 = time.monotonic()
             sup_log = workdir / f"supervisor-{topo}.log"
             sup = lab.spawn("supervisor", [exe, "supervisor", "--config", str(cfg), "--connect", ep,
-                                           "--out", str(out)], log=sup_log)
+                                           "--out", str(out), *keys], log=sup_log)
             sup_pid = sup.pid
             sup_inode = lab.pid_netns_inode(sup_pid)
             try:
@@ -266,7 +277,8 @@ def format_table(report):
                     f"{(f'{ratio:.2f}' if ratio else '-'):>10}{(f'{mr:.2f}' if mr else '-'):>12}")
     m = report["machine"]
     rows.append("")
-    rows.append(f"per second of experiment time; {report['mode']}, {report['duration_s']:g} s runs; "
+    rows.append(f"per second of experiment time; {report['mode']}{', mutual TLS' if report.get('secure') else ''}, "
+                f"{report['duration_s']:g} s runs; "
                 f"machine: {m['cores']} cores, Linux {m['kernel']}, Python {m['python']}")
     rows.append("wire B/s: all hosts' tx bytes (each frame on the bridge once); robot B/s: mean tx+rx of an agent host;")
     rows.append("wire/dlv: wire B/s / error payload B/s delivered; +wire/+err: extra wire bytes over the first "
@@ -311,6 +323,7 @@ def main(argv=None):
     ap.add_argument("--timeout", type=float, default=None, help="s allowed for one supervisor run "
                     "(default 120, or duration + 120 in realtime)")
     ap.add_argument("--repeat", type=int, default=1, help="measure this many times (fresh lab each) and show the spread")
+    ap.add_argument("--secure", action="store_true", help="every role over mutual TLS, the router enforcing access control")
     args = ap.parse_args(argv)
     why = netns_lab.unavailable_reason()
     if why:
@@ -321,7 +334,8 @@ def main(argv=None):
     for n in range(max(args.repeat, 1)):
         workdir = None if args.workdir is None else Path(args.workdir) / f"m{n + 1}"
         reports.append(measure(args.topologies, args.duration, workdir, timeout,
-                               log=lambda s: print(s, file=sys.stderr, flush=True), mode=args.mode))
+                               log=lambda s: print(s, file=sys.stderr, flush=True), mode=args.mode,
+                               secure=args.secure))
         print(format_table(reports[-1]))
         print()
     if args.json:
