@@ -117,7 +117,11 @@ def run_system(config_path, out_dir, stream=sys.stderr, secure=False) -> int:
         from . import security
         keys_dir = tempfile.mkdtemp(prefix="formation-keys-")
         cleanup_keys = lambda: shutil.rmtree(keys_dir, ignore_errors=True)  # noqa: E731
-        security.make_keys(keys_dir, m)
+        try:
+            security.make_keys(keys_dir, m)
+        except BaseException:
+            cleanup_keys()
+            raise
         keys = ["--keys", keys_dir]
     system = System(out_dir)
     interrupted = []
