@@ -354,3 +354,38 @@ def test_secure_run_equals_insecure_run_and_reference(tmp_path):
     assert log.startswith("formation router: listening on tls/127.0.0.1:")
     keys_dir = re.search(r"access control from (\S+)", log).group(1)
     assert not os.path.exists(keys_dir)                                  # throwaway keys are gone
+
+
+# ---------------------------------------------------------------- the record follows the bodies
+def test_record_keeps_the_command_the_tracker_applied():
+    from formation import scenario, wire
+    from formation.supervisor.recorder import Recorder
+    from conftest import resolved
+    sc = scenario.build(resolved({"experiment": {"duration": 0.1}}))       # 3 frames, 4 robots
+    m = sc.m
+    rec = Recorder(sc)
+    q = np.zeros((m, 3))
+    pose, xi = [0.1, 0.2, 0.3], [1.0, 2.0, 3.0, 4.0]
+    # frame 0: robot 2's command message claims (9, 9); the tracker applied (0.5, 0.1)
+    applied = np.array([[0.5, 0.1]] * m)
+    assert rec.on_cmd(1, 0, 9.0, 9.0, pose, xi) is None
+    payload = wire.encode_truth("r1", 0, q, q, [True] * m, 0.0, applied, [True] * m)
+    k, qq, z, ok, _ts, c, ca = wire.decode_truth(payload, "r1", m)
+    assert rec.on_truth(k, qq, z, ok, c, ca) == "cmd not as applied"
+    assert rec.rec.cmd[0, 1].tolist() == [0.5, 0.1] and rec.rec.zeta[0, 1] == 0.5
+    assert rec.rec.xi[0, 1].tolist() == xi                     # the agent's own xi stays its word
+    # frame 1: the truth first, then a command message that differs: counted, the applied one stays
+    rec.on_truth(1, q.ravel(), q.ravel(), [True] * m, applied.ravel(), [True] * m)
+    assert rec.on_cmd(2, 1, 7.0, 7.0, pose, xi) == "cmd not as applied"
+    assert rec.rec.cmd[1, 2].tolist() == [0.5, 0.1]
+    # an honest command is not counted; a robot the tracker applied nothing for keeps its message
+    assert rec.on_cmd(0, 1, 0.5, 0.1, pose, xi) is None
+    none = [True, False, True, True]
+    rec.on_truth(2, q.ravel(), q.ravel(), [True] * m, applied.ravel(), none)
+    assert rec.on_cmd(1, 2, 0.25, 0.05, pose, xi) is None and rec.rec.cmd[2, 1].tolist() == [0.25, 0.05]
+    assert rec.cmd_not_applied == 2
+    # the truth message is strict about the applied commands
+    bad = wire.pack({"r": "r1", "k": 0, "q": [0.0] * 3 * m, "z": [0.0] * 3 * m, "ok": [True] * m,
+                     "c": [0.0] * (2 * m - 1), "ca": [True] * m, "ts": 0.0})
+    with pytest.raises(wire.Reject):
+        wire.decode_truth(bad, "r1", m)
