@@ -6,7 +6,10 @@
 Frames/s: `formation run` and `formation run --secure` of the benchmark config of tools/bench.py
 (ring E, one robot displaced), lockstep, alternating plain and secure runs so that both see the
 same machine load; median [min..max] over the repeats. Every pair must give the same P_total
-bit for bit. Wire bytes (needs root): tools/netns_report.py's measurement (every role in its own
+bit for bit. CPU: the same run on a router, tracker and agents started with the per-role
+commands; the CPU seconds (user + sys, /proc/<pid>/stat, and the supervisor's rusage) that all
+of them spend during the supervisor's run, per frame. CPU time depends far less on the load of
+the machine than frames/s do. Wire bytes (needs root): tools/netns_report.py's measurement (every role in its own
 network namespace, interface byte counters), plain and --secure alternately, topologies A and B.
 Prints markdown tables.
 """
@@ -57,6 +60,79 @@ def frames_per_s(robots, duration, repeat, workdir):
             "|---|---|---|---|---|", *rows]
 
 
+def _cpu_s(pid):
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_run(m, duration, secure, workdir):
+    """CPU s of every role during one lockstep supervisor run; -> (cpu s, frames)."""
+    import resource
+    import signal
+    import time
+
+    from formation import launch
+    cfg = os.path.join(workdir, f"cpu-{m}.toml")
+    with open(cfg, "w") as f:
+        f.write(bench.TEMPLATE.format(mode="lockstep", m=m, duration=duration, preset="E"))
+    port = launch.free_port()
+    ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    keys = []
+    if secure:
+        kd = os.path.join(workdir, "keys")
+        subprocess.run([sys.executable, "-m", "formation.cli", "keys", "--out", kd, "--robots", str(m)],
+                       check=True, capture_output=True)
+        keys = ["--keys", kd]
+    cmd = [sys.executable, "-m", "formation.cli"]
+    procs = []
+    try:
+        procs.append(subprocess.Popen(cmd + ["router", "--listen", ep, *keys], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL))
+        launch.wait_port(port, 20, procs[0])
+        procs.append(subprocess.Popen(cmd + ["tracker", "--connect", ep, "--fleet", "bench", *keys],
+                                      stderr=subprocess.DEVNULL))
+        for i in range(1, m + 1):
+            procs.append(subprocess.Popen(cmd + ["agent", "--id", str(i), "--connect", ep, "--fleet", "bench",
+                                                 *keys], stderr=subprocess.DEVNULL))
+        time.sleep(3.0)
+        before = [_cpu_s(p.pid) for p in procs]
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        sup = subprocess.run(cmd + ["supervisor", "--config", cfg, "--out", os.path.join(workdir, f"cpu-{m}-{secure}"),
+                                    "--connect", ep, "--wait", "60", *keys], capture_output=True, text=True)
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        after = [_cpu_s(p.pid) for p in procs]
+        if sup.returncode != 0:
+            raise SystemExit(f"tls_cost: cpu run m={m} secure={secure} failed:\n{sup.stderr[-2000:]}")
+        roles = sum(a - b for a, b in zip(after, before))
+        return roles + (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime), round(duration * 30)
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def cpu_per_frame(robots, duration, repeat, workdir):
+    rows = ["| robots | frames | plain TCP CPU ms/frame | mutual TLS + ACL CPU ms/frame | TLS adds (paired) |",
+            "|---|---|---|---|---|"]
+    for m in robots:
+        got = {False: [], True: []}
+        for n in range(repeat):
+            for secure in (False, True):
+                cpu, frames = cpu_run(m, duration, secure, workdir)
+                got[secure].append(1000.0 * cpu / frames)
+            print(f"cpu m={m} repeat {n + 1}: {got[False][-1]:.2f} / {got[True][-1]:.2f} ms/frame", file=sys.stderr)
+        cost = [100.0 * (b / a - 1.0) for a, b in zip(got[False], got[True])]
+        rows.append(f"| {m} | {round(duration * 30)} | {_spread(got[False], '{:.2f}')} | {_spread(got[True], '{:.2f}')} "
+                    f"| {_spread(cost, '{:+.0f}')} % |")
+    return rows
+
+
 def wire_bytes(duration, repeat, workdir):
     import netns_lab
     import netns_report
@@ -91,6 +167,8 @@ def main():
     args = ap.parse_args()
     workdir = tempfile.mkdtemp(prefix="tls-cost-")
     print("\n".join(frames_per_s(args.robots, args.duration, args.repeat, workdir)))
+    print()
+    print("\n".join(cpu_per_frame(args.robots, args.duration, args.repeat, workdir)))
     if args.wire:
         print()
         print("\n".join(wire_bytes(args.wire_duration, args.wire_repeat, workdir)))

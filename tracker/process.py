@@ -163,6 +163,7 @@ class Tracker:
             while n < m:
                 ev = get(deadline - time.perf_counter())
                 if ev is None:
+                    self.publish_truth(k, q, z, ok, cmd, np.zeros(m, bool))    # recorded; nothing applied
                     missing = [i + 1 for i in range(m) if not have[i]]
                     return {"error": f"lockstep timeout: no command for frame {k} within {LOCKSTEP_TIMEOUT:g} s "
                                      f"from robot(s) {missing}", "frames_done": k,
