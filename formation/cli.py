@@ -42,7 +42,7 @@ def cmd_reference(args):
     sim_s = time.perf_counter() - t0
     summary = results.summarize(rec, sc, mode="reference", wall_time_s=sim_s,
                                 frames_per_s=sc.frames / sim_s if sim_s > 0 else None)
-    results.write_all(args.out, rec, summary, figures=not args.no_figures)
+    results.write_all(args.out, rec, summary, figures=not args.no_figures, mcap=args.mcap)
     print_indicators(summary)
     print(f"simulated {sc.frames} frames x {sc.m} robots in {sim_s:.3f} s; wrote {args.out}/summary.json")
     return 0
@@ -82,6 +82,7 @@ def build_parser():
     r.add_argument("--config", required=True)
     r.add_argument("--out", required=True)
     r.add_argument("--no-figures", action="store_true", help="skip paths.png / errors.png")
+    r.add_argument("--mcap", action="store_true", help="also write D/run.mcap (Foxglove channels)")
     r.set_defaults(func=cmd_reference)
 
     s = sub.add_parser("stability", help="exact stability test of the linearised loop")

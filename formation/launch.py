@@ -99,7 +99,7 @@ class System:
                 p.wait()
 
 
-def run_system(config_path, out_dir, stream=sys.stderr) -> int:
+def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None) -> int:
     """Launch everything for a run or sweep file; returns the supervisor's exit code."""
     m, cfg = robots_needed(config_path)
     results.prepare_out(out_dir)
@@ -122,7 +122,9 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
         print(f"formation run: router {endpoint}, tracker, {m} agent(s), supervisor "
               f"(logs in {system.logs})", file=stream, flush=True)
         sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),
-                                          "--connect", endpoint, "--wait", "30"], log=False)
+                                          "--connect", endpoint, "--wait", "30",
+                                          *(["--mcap"] if mcap else []),
+                                          *(["--foxglove", foxglove] if foxglove else [])], log=False)
         reported = set()
         while sup.poll() is None:
             if interrupted:
@@ -149,13 +151,16 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
 
 
 def main(args):
+    if args.foxglove:
+        from . import live
+        live.parse_address(args.foxglove)      # a bad address fails before anything starts
     try:
-        return run_system(args.config, args.out)
+        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove)
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
 
 
-def run_sweep(config_path, out_dir):
+def run_sweep(config_path, out_dir, mcap=False):
     """``formation sweep`` on the distributed system: the supervisor runs every spec."""
-    return run_system(config_path, out_dir)
+    return run_system(config_path, out_dir, mcap=mcap)

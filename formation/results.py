@@ -6,6 +6,7 @@
 ``OUT/record.npz``: the arrays of :class:`formation.simulation.Record`.
 ``OUT/frames.csv``: the same, one row per frame and robot (small runs only).
 ``OUT/paths.png``, ``OUT/errors.png``: paths against references, errors over time.
+``OUT/run.mcap`` (``--mcap``): the same run for Foxglove, see :mod:`formation.mcap_record`.
 """
 from __future__ import annotations
 
@@ -162,8 +163,12 @@ def write_figures(out_dir, rec: Record, title=""):
     plt.close(fig)
 
 
-def write_all(out_dir, rec: Record, summary: dict, figures=True):
+def write_all(out_dir, rec: Record, summary: dict, figures=True, mcap=False):
+    """record.npz (and frames.csv), the figures, run.mcap when ``mcap``, and summary.json last."""
     write_record(out_dir, rec)
     if figures:
         write_figures(out_dir, rec, summary["config"]["experiment"]["name"])
+    if mcap:
+        from . import mcap_record          # imports foxglove: only when asked for
+        mcap_record.write(out_dir, rec, summary)
     write_summary(out_dir, summary)

@@ -54,6 +54,13 @@ def _required(p, flag, env, type=str, help=""):
                    help=f"{help} [{env}]")
 
 
+def _observe(p):
+    """--mcap and --foxglove (formation.mcap_record, formation.live: imported only when given)."""
+    p.add_argument("--mcap", action="store_true", help="also write run.mcap next to each run's record")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", default=None,
+                   help="serve the run live over the Foxglove WebSocket protocol (host default 127.0.0.1)")
+
+
 def cmd_router(args):
     from . import node
     return node.run_router(args.listen, args.connect)
@@ -110,6 +117,7 @@ def add_parsers(sub):
     _connect(s)
     s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
                    help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")
+    _observe(s)
     s.set_defaults(func=cmd_supervisor)
 
     q = sub.add_parser("perturb", help="move a robot during a live run (realtime experiments)")
@@ -127,4 +135,5 @@ def add_parsers(sub):
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
     _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
     _required(n, "--out", "FORMATION_OUT", help="output folder")
+    _observe(n)
     n.set_defaults(func=cmd_run)

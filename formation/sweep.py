@@ -566,7 +566,7 @@ def run_dirs(out_dir, specs):
     return [os.path.join(str(out_dir), "runs", s.name) for s in specs]
 
 
-def run_sweep_reference(specs, out_dir, progress=None, figures=True):
+def run_sweep_reference(specs, out_dir, progress=None, figures=True, mcap=False):
     """Every spec with :func:`run_reference`, written to ``D/runs/<name>/``; returns the summaries."""
     from . import results
     from .scenario import frame_count
@@ -577,7 +577,7 @@ def run_sweep_reference(specs, out_dir, progress=None, figures=True):
             progress(n, spec.name, 0, frame_count(spec.cfg))
         hook = (lambda k, l, _n=n, _s=spec: progress(_n, _s.name, k + 1, l)) if progress is not None else None
         summary, rec = run_reference(spec, progress=hook)
-        results.write_all(d, rec, summary, figures=figures)
+        results.write_all(d, rec, summary, figures=figures, mcap=mcap)
         summaries.append(summary)
         if progress is not None:
             progress(n + 1, spec.name)
@@ -590,7 +590,7 @@ def _distributed(args):
     agents once, and the supervisor runs every spec, writing ``D/runs/<name>/`` and the sweep
     outputs itself. Returns its exit code."""
     from . import launch
-    return launch.run_sweep(args.config, args.out)
+    return launch.run_sweep(args.config, args.out, mcap=args.mcap)
 
 
 def cmd_sweep(args):
@@ -601,7 +601,7 @@ def cmd_sweep(args):
         return _distributed(args)
     bar = ProgressBar(len(specs))
     try:
-        summaries = run_sweep_reference(specs, args.out, bar, figures=not args.no_run_figures)
+        summaries = run_sweep_reference(specs, args.out, bar, figures=not args.no_run_figures, mcap=args.mcap)
     finally:
         bar.close()
     rows = [row(s, summ) for s, summ in zip(specs, summaries)]
@@ -621,6 +621,7 @@ def add_sweep_parser(sub):
     p.add_argument("--no-figures", action="store_true", help="skip the sweep figures")
     p.add_argument("--no-run-figures", action="store_true",
                    help="skip each run's paths.png / errors.png (reference runner)")
+    p.add_argument("--mcap", action="store_true", help="also write D/runs/<name>/run.mcap for every run")
     p.set_defaults(func=cmd_sweep)
     return p
 

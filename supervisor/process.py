@@ -54,9 +54,13 @@ class Supervisor:
                      self.inbox.watch_liveliness(session, f"{root}/alive/**", "alive")]
         self.queryable = session.declare_queryable(wire.config_key(fleet), self._serve_config)
         self.t_run = None
+        self.mcap = False                    # --mcap: run.mcap next to each record
+        self.live = None                     # --foxglove: a formation.live.LiveView
 
     def close(self):
         node.close_quietly(*self.subs, self.queryable, self.run_pub, self.perturb_pub)
+        if self.live is not None:
+            self.live.close()
 
     def _serve_config(self, query):
         cur = self.current
@@ -107,6 +111,8 @@ class Supervisor:
             why = self.recorder.on_truth(k, q, z, ok)
             if why:
                 self.reject(why)
+            elif self.live is not None:
+                self.live.on_truth(self.recorder.rec, k, self.events)
         elif tag == "cmd":
             try:
                 i, k, v, w, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
@@ -116,6 +122,8 @@ class Supervisor:
             why = self.recorder.on_cmd(i, k, v, w, p, x)
             if why:
                 self.reject(why)
+            elif self.live is not None:
+                self.live.on_cmd(self.recorder.rec, i, k)
         return tag
 
     def _wait(self, done, timeout, what, resend=None):
@@ -194,6 +202,8 @@ class Supervisor:
         run = uuid.uuid4().hex[:8]
         self.run, self.current, self.replies, self.rejected, self.events = run, (run, cfg), {}, {}, []
         self.recorder = Recorder(sc)
+        if self.live is not None:
+            self.live.begin(sc, run)
         t_wall = time.perf_counter()
         error = None
         tracker_done = {}
@@ -225,7 +235,9 @@ class Supervisor:
         except (RunFailed, KeyboardInterrupt) as exc:
             self.events.append({"wall_s": None, "event": str(exc) or "interrupted"})
         summary = self._summary(sc, needed, tracker_done, error, wall, time.perf_counter() - t_wall)
-        results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
+        results.write_all(out_dir, self.recorder.rec, summary, mcap=self.mcap)   # whatever happened, keep the record
+        if self.live is not None:
+            self.live.end(summary)
         self.run, self.current, self.recorder, self.t_run = None, None, None, None
         if interrupted:
             raise KeyboardInterrupt
@@ -330,6 +342,11 @@ def main(args):
     try:
         sup = Supervisor(session, fleet)
         sup.inbox.on_signals()
+        sup.mcap = args.mcap
+        if args.foxglove:
+            from formation import live
+            sup.live = live.LiveView(args.foxglove)
+            sup.log(f"Foxglove live view on {sup.live.url} (Foxglove: open connection, Foxglove WebSocket)")
         if "sweep" not in raw:
             sup.log(f"run {cfg['experiment']['name']!r}: {scenario.frame_count(cfg)} frames, "
                     f"{cfg['trajectory']['robots']} robots, {cfg['experiment']['mode']}")
