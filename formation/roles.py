@@ -88,6 +88,13 @@ def cmd_perturb(args):
     return main(args)
 
 
+def cmd_monitor(args):
+    from . import monitor
+    if args.window <= 0 or args.interval <= 0:
+        raise SystemExit("formation monitor: error: --window and --interval must be > 0")
+    return monitor.main(args)
+
+
 def cmd_run(args):
     from . import launch
     return launch.main(args)
@@ -131,6 +138,15 @@ def add_parsers(sub):
     q.add_argument("--at", type=float, default=0.0,
                    help="experiment time (s) from which it applies; default 0 = the next frame")
     q.set_defaults(func=cmd_perturb)
+
+    o = sub.add_parser("monitor", help="live rates, bytes, latency p50/p99 and liveness of every key (passive)")
+    _connect(o)
+    _fleet(o)
+    o.add_argument("--once", action="store_true", help="print one snapshot after one window and exit")
+    o.add_argument("--json", action="store_true", help="print JSON (one document per snapshot)")
+    o.add_argument("--window", type=float, default=2.0, help="seconds of wall clock the rates cover (default 2)")
+    o.add_argument("--interval", type=float, default=1.0, help="seconds between redraws (default 1)")
+    o.set_defaults(func=cmd_monitor)
 
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
     _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
