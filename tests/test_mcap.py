@@ -224,3 +224,26 @@ assert not bad, bad
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "IMPORTED []" in p.stdout
+
+
+def test_layout_file_is_current_and_names_recorded_topics(tmp_path):
+    """docs/foxglove-layout.json is what tools/foxglove_layout.py builds, and every topic it shows is in run.mcap."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import foxglove_layout
+    finally:
+        sys.path.pop(0)
+    committed = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    assert committed == foxglove_layout.build(4)
+    text = json.dumps(committed)
+    import re
+    shown = {m.split(".")[0] for m in re.findall(r'"(/[a-z0-9_/]+(?:\.[a-z_A-Z.]+)?)"', text)}
+    cfg = write_config(tmp_path / "c.toml", CONFIG.format(fleet="mcap-layout"))
+    run_cli("reference", "--config", cfg, "--out", tmp_path / "ref", "--no-figures", "--mcap")
+    msgs, _, _ = read_mcap(tmp_path / "ref" / "run.mcap")
+    assert shown and shown <= set(msgs), shown - set(msgs)
+    assert {"/scene", "/indicators", "/links", "/events", "/robot/4/error"} <= shown
+    fields = {"e_x", "e_y"} | {"P_ind", "P_form", "P_total"}
+    for path in re.findall(r'"/[a-z0-9_/]+\.([A-Za-z_]+)"', text):
+        assert path in fields | {"links"}, path
+    assert "links" in msgs["/links"][0][1]
