@@ -22,7 +22,8 @@ bytes are the link's wire delivery, and its latency is the monitor's view of the
 inside the receiver, after the wire, so the run's summary counts fewer.
 
 ``--once`` prints one snapshot after one window and exits (``--json``: one JSON document, for
-scripts); otherwise the table is redrawn every ``--interval`` seconds until Ctrl-C.
+scripts; exit 1 when nothing was heard, or no router answered within 10 s); otherwise the
+table is redrawn every ``--interval`` seconds until Ctrl-C (``--json``: one document per line).
 The callbacks only enqueue ``(key, arrival time, payload)``; the main thread does the rest.
 """
 from __future__ import annotations
@@ -38,6 +39,7 @@ import numpy as np
 from . import node, wire
 
 DATA_KEYS = ("pose", "error", "cmd")
+ONCE_CONNECT_TIMEOUT = 10.0    # s: --once gives up on an unreachable router (the live table retries forever)
 SAMPLES_MAX = 500_000          # per key, whatever the window (a bound on memory)
 
 
@@ -183,9 +185,25 @@ def _current_run(session, fleet, meter):
             continue
 
 
+def _open(args):
+    if not args.once:
+        return node.open_session(connect=args.connect)
+    import zenoh
+    conf = node.config("client", args.connect)
+    conf.insert_json5("connect/timeout_ms", str(int(ONCE_CONNECT_TIMEOUT * 1000)))
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError:
+        return None
+
+
 def main(args):
     meter = Meter(args.fleet, args.window)
-    session = node.open_session(connect=args.connect)
+    session = _open(args)
+    if session is None:
+        print(f"formation monitor: error: no router at {', '.join(args.connect)} within {ONCE_CONNECT_TIMEOUT:g} s",
+              file=sys.stderr)
+        return 1
     inbox = node.Inbox()
     put = inbox.q.put
     subs = []

@@ -92,6 +92,13 @@ def test_format_table_lists_keys_robots_and_links():
     assert "alive: tracker 0" in text and "robot/2/error" in text and "2->1" in text
 
 
+def test_once_without_a_router_is_one_line():
+    p = subprocess.run(formation_cmd("monitor", "--connect", "tcp/127.0.0.1:1", "--once"),
+                       capture_output=True, text=True, timeout=40, cwd=ROOT)
+    assert p.returncode == 1
+    assert p.stderr.strip().splitlines() == ["formation monitor: error: no router at tcp/127.0.0.1:1 within 10 s"]
+
+
 # ---------------------------------------------------------------- during real runs
 def _wait_for_line(proc, needle, timeout):
     """Read the supervisor's stderr until a line holds ``needle`` (bounded)."""
