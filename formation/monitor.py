@@ -29,6 +29,8 @@ The callbacks only enqueue ``(key, arrival time, payload)``; the main thread doe
 from __future__ import annotations
 
 import json
+import math
+import struct
 import sys
 import time
 from collections import deque
@@ -50,16 +52,27 @@ def _percentiles(lat):
     return {"p50": float(p50), "p99": float(p99), "n": len(lat)}
 
 
+_TS_TAIL = b"\xa2ts\xcb"          # msgpack: the key "ts" then a float64; the encoders put ts last
+_F64 = struct.Struct(">d")
+
+
 def sender_ts(rel_key, payload):
-    """The sender's ``ts`` (s) of a data message, or None (control messages, garbage)."""
+    """The sender's ``ts`` (s) of a data message, or None (control messages, garbage).
+
+    Fast path: the last 11 bytes of every data message of :mod:`formation.wire`; anything else is
+    decoded in full.
+    """
     if not (rel_key == "truth" or rel_key.rsplit("/", 1)[-1] in DATA_KEYS):
         return None
+    if len(payload) > 11 and payload[-11:-8] == _TS_TAIL:
+        ts = _F64.unpack_from(payload, len(payload) - 8)[0]
+        return ts if math.isfinite(ts) else None
     try:
         obj = msgpack.unpackb(payload, raw=False)
     except Exception:
         return None
     ts = obj.get("ts") if isinstance(obj, dict) else None
-    return float(ts) if type(ts) is float or type(ts) is int else None
+    return float(ts) if (type(ts) is float or type(ts) is int) and math.isfinite(ts) else None
 
 
 class Meter:
@@ -250,11 +263,14 @@ def main(args):
                           file=sys.stderr)
                     return 1
                 return 0
-            if args.json:
-                print(json.dumps(snap), flush=True)
-            else:
-                clear = "\x1b[H\x1b[2J" if sys.stdout.isatty() else ""
-                print(clear + format_table(snap) + ("" if clear else "\n"), flush=True)
+            try:
+                if args.json:
+                    print(json.dumps(snap), flush=True)
+                else:
+                    clear = "\x1b[H\x1b[2J" if sys.stdout.isatty() else ""
+                    print(clear + format_table(snap) + ("" if clear else "\n"), flush=True)
+            except BrokenPipeError:
+                return 0
             t_next += args.interval
     finally:
         node.close_quietly(*subs)

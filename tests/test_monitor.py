@@ -83,6 +83,16 @@ def test_meter_rates_latency_robots_links():
     assert row["latency_ms"] is None                          # no ts in a garbage payload: no latency
 
 
+def test_sender_ts_fast_path_equals_full_decode():
+    for payload, key in ((wire.encode_pose("r", 3, 1, (0.1, 0.2, 0.3), True, 1234.5), "robot/1/pose"),
+                         (wire.encode_error("r", 300, 2, (1.0, 2.0, 3.0, 4.0), 99.25), "robot/2/error"),
+                         (wire.encode_cmd("r", 70000, 3, 0.1, 0.2, (0, 0, 0), (0, 0, 0, 0), 5.5), "robot/3/cmd")):
+        assert monitor.sender_ts(key, payload) == wire.unpack(payload)["ts"]
+    assert monitor.sender_ts("robot/1/pose", wire.pack({"ts": 7.0, "k": 1})) == 7.0      # ts not last: full decode
+    assert monitor.sender_ts("robot/1/pose", b"garbage") is None
+    assert monitor.sender_ts("run", wire.pack({"ts": 1.0})) is None                      # control plane: no latency
+
+
 def test_format_table_lists_keys_robots_and_links():
     m = monitor.Meter("f", window=1.0)
     m.edges = [(2, 1)]
@@ -161,17 +171,20 @@ def test_lockstep_watched_by_a_monitor_is_bit_identical(tmp_path):
     cfg = write_config(tmp_path / "lock.toml", LOCKSTEP.format(fleet=fleet))
     run_cli("reference", "--config", cfg, "--out", tmp_path / "ref", "--no-figures")
     system = LiveSystem(tmp_path, agents=4, fleet=fleet)
+    log = open(tmp_path / "monitor.jsonl", "w")         # a file, not a pipe that could fill up
     mon = subprocess.Popen(formation_cmd("monitor", "--connect", system.endpoint, "--fleet", fleet, "--json",
                                          "--interval", "0.5"),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                           stdout=log, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         p = system.supervisor(cfg, tmp_path / "dist", timeout=180)
         assert p.returncode == 0, p.stderr
         time.sleep(0.6)
     finally:
         mon.send_signal(signal.SIGINT)
-        out, err = mon.communicate(timeout=20)
+        _, err = mon.communicate(timeout=20)
+        log.close()
         system.stop()
+    out = (tmp_path / "monitor.jsonl").read_text()
     assert mon.returncode == 0, err
     snaps = [json.loads(line) for line in out.splitlines() if line.strip()]
     seen = max(s["messages_seen"] for s in snaps)

@@ -34,9 +34,11 @@ from formation import launch  # noqa: E402
 from runtime_helpers import LiveSystem, formation_cmd  # noqa: E402
 
 
-def toml_for(cfg_path, fleet, mode):
+def toml_for(cfg_path, fleet, mode, duration=None):
     raw = config_mod.read_raw(cfg_path)
     raw.setdefault("experiment", {}).update(fleet=fleet, mode=mode)
+    if duration is not None:
+        raw["experiment"]["duration"] = duration
     lines = []
     for table, body in raw.items():
         if isinstance(body, list):
@@ -117,13 +119,14 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "experiments" / "paper-1.toml"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=None, help="experiment seconds (default: the config's)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="observe-"))
     fleet = f"overhead{os.getpid()}"
     cfgs = {}
     for mode in ("lockstep", "realtime"):
         cfgs[mode] = tmp / f"{mode}.toml"
-        cfgs[mode].write_text(toml_for(args.config, fleet, mode))
+        cfgs[mode].write_text(toml_for(args.config, fleet, mode, args.duration))
     m = config_mod.load(cfgs["lockstep"])["trajectory"]["robots"]
     ref = subprocess.run(formation_cmd("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref",
                                        "--no-figures"), capture_output=True, text=True, cwd=ROOT, check=True)
