@@ -247,3 +247,27 @@ def test_layout_file_is_current_and_names_recorded_topics(tmp_path):
     for path in re.findall(r'"/[a-z0-9_/]+\.([A-Za-z_]+)"', text):
         assert path in fields | {"links"}, path
     assert "links" in msgs["/links"][0][1]
+
+
+def test_a_run_that_lost_a_robot_records_what_it_has_and_says_so(tmp_path):
+    """Entries a realtime run lost are left out (nothing invented); /events names the loss."""
+    from formation import config, mcap_record, results, scenario, simulation
+    cfg = config.resolve(__import__("tomllib").loads(CONFIG.format(fleet="mcap-lost")))
+    sc = scenario.build(cfg)
+    rec = simulation.simulate(sc)
+    summ = results.summarize(rec, sc, mode="realtime", run_id="abcd1234")
+    lost_from = 40
+    for name in ("pose_meas", "xi", "cmd", "zeta"):
+        getattr(rec, name)[lost_from:, 2] = np.nan
+    summ.update(events=[{"wall_s": lost_from * sc.dt, "event": "agent 3 lost (liveliness token gone)"}],
+                missing_frames={"3": sc.frames - lost_from}, complete=False)
+    mcap_record.write(tmp_path, rec, summ)
+    msgs, meta, _ = read_mcap(tmp_path / "run.mcap")
+    for c in ("measured", "error", "cmd"):
+        assert len(msgs[f"/robot/3/{c}"]) == lost_from
+        assert len(msgs[f"/robot/1/{c}"]) == sc.frames
+    assert len(msgs["/robot/3/pose"]) == sc.frames            # the tracker still saw the body
+    assert len(msgs["/indicators"]) == lost_from              # only frames with every robot
+    events = [m.message for _, m in msgs["/events"]]
+    assert any("agent 3 lost" in e for e in events) and any("missing frames: robot 3" in e for e in events)
+    assert json.loads(meta["summary"]["json"])["complete"] is False
