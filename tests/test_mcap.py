@@ -14,7 +14,6 @@ import sys
 from collections import Counter, defaultdict
 
 import numpy as np
-import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
