@@ -99,7 +99,7 @@ class System:
                 p.wait()
 
 
-def run_system(config_path, out_dir, stream=sys.stderr, secure=False) -> int:
+def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None, secure=False) -> int:
     """Launch everything for a run or sweep file; returns the supervisor's exit code.
 
     ``secure``: throwaway keys (removed afterwards) and every role over mutual TLS.
@@ -140,7 +140,9 @@ def run_system(config_path, out_dir, stream=sys.stderr, secure=False) -> int:
               f"(logs in {system.logs}){', mutual TLS with throwaway keys' if secure else ''}",
               file=stream, flush=True)
         sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),
-                                          "--connect", endpoint, "--wait", "30", *keys], log=False)
+                                          "--connect", endpoint, "--wait", "30", *keys,
+                                          *(["--mcap"] if mcap else []),
+                                          *(["--foxglove", foxglove] if foxglove else [])], log=False)
         reported = set()
         while sup.poll() is None:
             if interrupted:
@@ -169,13 +171,17 @@ def run_system(config_path, out_dir, stream=sys.stderr, secure=False) -> int:
 
 
 def main(args):
+    if args.foxglove:
+        from . import live
+        live.parse_address(args.foxglove)      # a bad address fails before anything starts
     try:
-        return run_system(args.config, args.out, secure=getattr(args, "secure", False))
+        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove,
+                          secure=getattr(args, "secure", False))
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
 
 
-def run_sweep(config_path, out_dir, secure=False):
+def run_sweep(config_path, out_dir, mcap=False, secure=False):
     """``formation sweep`` on the distributed system: the supervisor runs every spec."""
-    return run_system(config_path, out_dir, secure=secure)
+    return run_system(config_path, out_dir, mcap=mcap, secure=secure)
