@@ -108,11 +108,15 @@ class Supervisor:
             except wire.Reject as r:
                 self.reject(str(r))
                 return tag
-            why = self.recorder.on_truth(k, q, z, ok, c, ca)
+            rec = self.recorder
+            why = rec.on_truth(k, q, z, ok, c, ca)
             if why:
                 self.reject(why)
-            elif self.live is not None:
-                self.live.on_truth(self.recorder.rec, k, self.events)
+            if why != "stale" and self.live is not None:
+                self.live.on_truth(rec.rec, k, self.events)
+                for i in range(rec.sc.m):            # commands that came before their frame's truth
+                    if rec.have_cmd[k, i]:
+                        self.live.on_cmd(rec.rec, i, k)
         elif tag == "cmd":
             try:
                 i, k, v, w, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
@@ -122,7 +126,7 @@ class Supervisor:
             why = self.recorder.on_cmd(i, k, v, w, p, x)
             if why:
                 self.reject(why)
-            elif self.live is not None:
+            if why != "stale" and self.live is not None:
                 self.live.on_cmd(self.recorder.rec, i, k)
         return tag
 
