@@ -2,7 +2,7 @@
 
 Inputs:  ``formation/<fleet>/run`` (prepare/start/end/abort), ``robot/<i>/pose``,
          ``robot/<j>/error`` for each j the robot receives from (this run's topology).
-Outputs: ``robot/<i>/error``, ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
+Outputs: ``robot/<i>/error`` (errors, and hold markers with the event trigger in lockstep), ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
          token ``alive/agent/<i>``.
 """
 from __future__ import annotations
@@ -38,6 +38,8 @@ class Agent:
         self.rejected = {}
         self.published_msgs = 0
         self.published_bytes = 0
+        self.hold_msgs = 0
+        self.hold_bytes = 0
         self.lat_err = []
 
     def reject(self, why):
@@ -104,6 +106,8 @@ class Agent:
             "r": self.run, "op": "stats", **node.identity("agent", self.id),
             "published_msgs": self.published_msgs, "published_bytes": self.published_bytes,
             "links": [[j + 1, b.link_msgs[j], b.link_bytes[j]] for j in b.nbrs],
+            "hold_msgs": self.hold_msgs, "hold_bytes": self.hold_bytes,
+            "hold_links": [[j + 1, b.hold_msgs[j], b.hold_bytes[j]] for j in b.nbrs],
             "lost": b.lost_msgs, "rejected": self.rejected,
             "frames": b.next_k if not b.realtime else b.last_pose_k + 1,
             "lat_err_ms": self.lat_err,
@@ -118,6 +122,11 @@ class Agent:
                 self.err_pub.put(payload)
                 self.published_msgs += 1
                 self.published_bytes += len(payload)
+            elif out[0] == "hold":
+                payload = wire.encode_hold(self.run, out[1], self.id)
+                self.err_pub.put(payload)
+                self.hold_msgs += 1
+                self.hold_bytes += len(payload)
             else:
                 _, k, v, w, pose, xi = out
                 self.cmd_pub.put(wire.encode_cmd(self.run, k, self.id, v, w, pose, xi, ts))
@@ -140,11 +149,11 @@ class Agent:
         if self.brain is None:
             return
         try:
-            k, xi, ts = wire.decode_error(payload, self.run, j + 1)
+            k, xi, ts = wire.decode_exchange(payload, self.run, j + 1)
         except wire.Reject as r:
             self.reject(str(r))
             return
-        if len(self.lat_err) < LATENCY_SAMPLES_MAX:
+        if ts is not None and len(self.lat_err) < LATENCY_SAMPLES_MAX:
             self.lat_err.append(1000.0 * (time.time() - ts))
         outputs, why = self.brain.on_error(j, k, xi, len(payload))
         if why:

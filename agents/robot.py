@@ -40,12 +40,17 @@ class RobotBrain:
         self.link_msgs = {j: 0 for j in self.nbrs}
         self.link_bytes = {j: 0 for j in self.nbrs}
         self.lost_msgs = 0
+        self.sharing = exchange.Sharing(c, sc.dt, 1)          # when this robot publishes (either trigger)
+        self.holds = self.sharing.holds(not realtime)
+        self.hold_msgs = {j: 0 for j in self.nbrs}            # hold markers received per neighbour
+        self.hold_bytes = {j: 0 for j in self.nbrs}
 
     # ------------------------------------------------------------ inputs
     def on_pose(self, k, p, ok):
         """Camera pose of frame k. Returns ``(outputs, reject_reason)``.
 
-        Outputs are tuples ``("error", k, xi4)`` and ``("cmd", k, v, w, pose3, xi4)``.
+        Outputs are tuples ``("error", k, xi4)``, ``("hold", k)`` (event trigger, lockstep: nothing
+        published at k) and ``("cmd", k, v, w, pose3, xi4)``.
         """
         if self.realtime:
             if k <= self.last_pose_k:
@@ -61,8 +66,10 @@ class RobotBrain:
         r, rd, rdd = sc.reference.at_robot(k * sc.dt, self.i)
         xi = controller.tracking_error(z, self.zeta, r, rd)
         out = []
-        if exchange.publishes(k, self.share):
+        if self.sharing.decide(k, xi)[0]:
             out.append(("error", k, xi[0]))
+        elif self.holds:
+            out.append(("hold", k))
         self.pending = (k, z, xi, rdd)
         if self.realtime:
             self._take_newest(k)
@@ -72,18 +79,17 @@ class RobotBrain:
         return out, None
 
     def on_error(self, j, k, xi, size):
-        """Neighbour j's error of frame k (``size`` payload bytes). Returns ``(outputs, reject_reason)``."""
+        """Neighbour j's error of frame k (``size`` payload bytes), or its hold marker (``xi`` None).
+        Returns ``(outputs, reject_reason)``."""
         if j not in self.buf:
             return [], "wrong robot"
         if k <= self.used[j] or k in self.buf[j]:
             return [], "stale"
         if k > max(self.next_k, self.last_pose_k) + self.delay + self.share + HORIZON:
             return [], "future"
-        buf = self.buf[j]
-        buf[k] = (np.asarray(xi, dtype=float), size)
-        self.link_msgs[j] += 1
-        self.link_bytes[j] += size
+        self.buf[j][k] = (None if xi is None else np.asarray(xi, dtype=float), size)
         if self.realtime:
+            self._count(j, xi is None, size, +1)     # realtime: delivered on arrival
             return [], None
         cmd = self._try_command()
         return ([cmd] if cmd else []), None
@@ -94,17 +100,33 @@ class RobotBrain:
         self.used[j] = s
         for old in [f for f in self.buf[j] if f < s]:
             del self.buf[j][old]
+        if x is None:                        # hold marker: j published nothing at s, keep what is held
+            if not self.realtime:
+                self._count(j, True, size, +1)
+            return
         if exchange.lost(self.sc.seed, self.i, j, s, self.loss):
             self.lost_msgs += 1
-            self.link_msgs[j] -= 1
-            self.link_bytes[j] -= size
+            if self.realtime:
+                self._count(j, False, size, -1)
         else:
             self.held[j] = x
+            if not self.realtime:
+                self._count(j, False, size, +1)
+
+    def _count(self, j, hold, size, sign):
+        """Delivered counters of link j -> i: lockstep counts what the wanted frames delivered (as the
+        reference does, whatever else arrives before the run ends), realtime what arrived, less the lost."""
+        if hold:
+            self.hold_msgs[j] += sign
+            self.hold_bytes[j] += sign * size
+        else:
+            self.link_msgs[j] += sign
+            self.link_bytes[j] += sign * size
 
     def _take_newest(self, k):
         limit = k - self.delay
         for j in self.nbrs:
-            ready = [f for f in self.buf[j] if f <= limit]
+            ready = [f for f, (x, _size) in self.buf[j].items() if f <= limit and x is not None]
             if ready:
                 self._consume(j, max(ready))
 

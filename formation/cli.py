@@ -58,6 +58,8 @@ def cmd_stability(args):
     verdict = stability.analyse(sc.A, sc.gains, sc.dt, delay)
     verdict["topology"] = {"label": scenario.topology_label(cfg), "edges": topology.edges(sc.A)}
     verdict["gains"] = cfg["gains"]
+    if cfg["communication"]["trigger"] == "event":
+        verdict["not_covered"] = stability.EVENT_TRIGGER_NOTE
     if args.json:
         print(json.dumps(verdict))
     else:
@@ -71,6 +73,8 @@ def cmd_stability(args):
         print(f"discrete:   frame period {d['frame_period']:.6f} s, neighbour errors {d['delay_frames']} frame(s) late,"
               f" spectral radius {d['spectral_radius']:.6f} -> {'stable' if d['stable'] else 'UNSTABLE'}")
         print("verdict: " + ("stable" if verdict["stable"] else "UNSTABLE"))
+        if "not_covered" in verdict:
+            print("note: " + verdict["not_covered"])
     return 0 if verdict["stable"] else 1
 
 

@@ -22,7 +22,7 @@ class ConfigError(ValueError):
 _FLEET = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 # table -> key -> (kind, default). kinds: float+ (>0), float0 (>=0), prob (0<=p<1), int+, int0, str,
-# mode, gain (>=0, scalar or [x, y]), seed, fleet, kind.
+# mode, gain (>=0, scalar or [x, y]), seed, fleet, kind, trigger ("periodic" or "event").
 SCHEMA = {
     "experiment": {
         "name": ("str", "experiment"),
@@ -68,6 +68,10 @@ SCHEMA = {
         "share_every": ("int+", 1),
         "delay_frames": ("int0", 0),
         "loss": ("prob", 0.0),
+        "trigger": ("trigger", "periodic"),
+        "event_c0": ("float0", 0.0),
+        "event_c1": ("float0", 0.0),
+        "event_alpha": ("float0", 0.0),
     },
 }
 TABLES = set(SCHEMA) | {"initial", "perturbation"}
@@ -117,11 +121,13 @@ def _value(where, kind, x):
             return [_number(f"{where}[{n}]", v, "gain") for n, v in enumerate(x)]
         v = _number(where, x, "gain")
         return [v, v]
-    if kind in ("str", "mode", "fleet", "kind"):
+    if kind in ("str", "mode", "fleet", "kind", "trigger"):
         if not isinstance(x, str):
             raise ConfigError(f"{where}: expected a string, got {x!r}")
         if kind == "mode" and x not in ("lockstep", "realtime"):
             raise ConfigError(f"{where}: must be \"lockstep\" or \"realtime\", got {x!r}")
+        if kind == "trigger" and x not in ("periodic", "event"):
+            raise ConfigError(f"{where}: must be \"periodic\" or \"event\", got {x!r}")
         if kind == "fleet" and not _FLEET.match(x):
             raise ConfigError(f"{where}: must be letters, digits, '-' or '_' (it is a Zenoh key part), got {x!r}")
         if kind == "kind" and x not in trajectory.KINDS:
@@ -249,6 +255,10 @@ def resolve(raw: dict, extra_tables=()) -> dict:
     if cfg["trajectory"]["kind"] == "figure-eight" and min(cfg["trajectory"]["length_x"], cfg["trajectory"]["length_y"]) <= 0:
         raise ConfigError("trajectory.length_x: a figure-eight needs length_x > 0 and length_y > 0")
     cfg["topology"] = _topology(cfg["topology"], m)
+    c = cfg["communication"]
+    if c["trigger"] == "event" and c["share_every"] != 1:
+        raise ConfigError(f"communication.share_every: must be 1 with communication.trigger = \"event\" "
+                          f"(the trigger decides when to publish), got {c['share_every']}")
     cfg["initial"] = _initial(raw.get("initial", []), m)
     cfg["perturbation"] = _perturbations(raw.get("perturbation", []), m)
     dt = 1.0 / cfg["arena"]["camera_rate"]

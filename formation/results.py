@@ -2,7 +2,8 @@
 
 ``OUT/summary.json``: ``P_ind``, ``P_form``, ``P_total``, ``frames``, ``per_robot``
 (each robot's RMS term of P_ind), ``per_pair`` (each pair's term of P_form),
-``bandwidth``, ``latency_ms``, ``rejected_messages``, ``config`` and more.
+``bandwidth`` (error payloads and, apart, event-trigger hold markers), ``published_fraction``
+(per robot and in total: frames at which an error was published), ``latency_ms``, ``rejected_messages``, ``config`` and more.
 ``OUT/record.npz``: the arrays of :class:`formation.simulation.Record`.
 ``OUT/frames.csv``: the same, one row per frame and robot (small runs only).
 ``OUT/paths.png``, ``OUT/errors.png``: paths against references, errors over time.
@@ -24,21 +25,41 @@ PLOT_MAX_ROBOTS = 64
 RECORD_ARRAYS = ("t", "pose_true", "pose_meas", "valid", "ref", "xi", "cmd", "zeta")
 
 
-def bandwidth(sc: Scenario, published_msgs, published_bytes, link_msgs, link_bytes) -> dict:
-    """Bandwidth of the error exchange per second of experiment time (``l dt`` seconds)."""
+def bandwidth(sc: Scenario, published_msgs, published_bytes, link_msgs, link_bytes, holds=None) -> dict:
+    """Bandwidth of the error exchange per second of experiment time (``l dt`` seconds).
+
+    ``error_*`` count error payloads only. ``holds`` = ``(sent_msgs, sent_bytes, link_msgs (E,),
+    link_bytes (E,))`` of the hold markers (event trigger, lockstep), reported as ``hold_*``;
+    ``exchange_delivered_bytes_per_s`` is errors plus markers delivered.
+    """
     T = sc.frames * sc.dt
-    links = [{"link": f"{j + 1}->{i + 1}", "msgs": int(n), "bytes": int(b), "bytes_per_s": float(b) / T}
-             for i, j, n, b in zip(sc.receivers, sc.senders, link_msgs, link_bytes)]
+    E = len(sc.receivers)
+    h_msgs, h_bytes, h_link_msgs, h_link_bytes = holds if holds is not None else (0, 0, [0] * E, [0] * E)
+    links = [{"link": f"{j + 1}->{i + 1}", "msgs": int(n), "bytes": int(b), "bytes_per_s": float(b) / T,
+              "hold_msgs": int(hn), "hold_bytes": int(hb)}
+             for i, j, n, b, hn, hb in zip(sc.receivers, sc.senders, link_msgs, link_bytes, h_link_msgs, h_link_bytes)]
     delivered = float(np.sum(link_bytes))
+    hold_delivered = float(np.sum(h_link_bytes))
     return {
         "error_msgs_per_s": published_msgs / T,
         "error_payload_bytes_per_s": published_bytes / T,
         "error_delivered_bytes_per_s": delivered / T,
         "error_delivered_msgs_per_s": float(np.sum(link_msgs)) / T,
+        "hold_msgs_per_s": h_msgs / T,
+        "hold_bytes_per_s": h_bytes / T,
+        "hold_delivered_msgs_per_s": float(np.sum(h_link_msgs)) / T,
+        "hold_delivered_bytes_per_s": hold_delivered / T,
+        "exchange_delivered_bytes_per_s": (delivered + hold_delivered) / T,
         "edges": len(links),
         "experiment_time_s": T,
         "per_link": links,
     }
+
+
+def published_fraction(published_frames, frames) -> dict:
+    """Fraction of the frames at which each robot published its error, and over the fleet."""
+    n = np.asarray(published_frames, dtype=float)
+    return {"per_robot": [float(x) / frames for x in n], "total": float(n.sum()) / (frames * len(n))}
 
 
 def per_pair_terms(m, per_pair) -> dict | None:
@@ -63,7 +84,9 @@ def summarize(rec: Record, sc: Scenario, **extra) -> dict:
         "per_robot": [float(x) for x in per_robot],
         "per_pair": per_pair_terms(sc.m, per_pair),
         "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
-        "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes),
+        "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes,
+                               (rec.hold_msgs, rec.hold_bytes, rec.link_hold_msgs, rec.link_hold_bytes)),
+        "published_fraction": published_fraction(rec.published_frames, rec.t.shape[0]),
         "latency_ms": None,
         "rejected_messages": 0,
         "config": sc.cfg,

@@ -45,6 +45,11 @@ class Record:
     published_bytes: int = 0
     link_msgs: np.ndarray | None = None    # (E,) error messages delivered per edge
     link_bytes: np.ndarray | None = None   # (E,) payload bytes delivered per edge
+    published_frames: np.ndarray | None = None   # (m,) frames at which each robot published its error
+    hold_msgs: int = 0                           # hold markers sent (event trigger, lockstep)
+    hold_bytes: int = 0
+    link_hold_msgs: np.ndarray | None = None     # (E,) hold markers delivered per edge
+    link_hold_bytes: np.ndarray | None = None
 
     @classmethod
     def empty(cls, l, m):
@@ -74,23 +79,38 @@ class ErrorExchange:
         self.published_bytes = 0
         self.link_msgs = np.zeros(len(self.recv), np.int64)
         self.link_bytes = np.zeros(len(self.recv), np.int64)
+        self.sharing = exchange.Sharing(c, scenario.dt, scenario.m)
+        self.holds = self.sharing.holds(scenario.cfg["experiment"]["mode"] == "lockstep")
+        self.hold_msgs = 0
+        self.hold_bytes = 0
+        self.link_hold_msgs = np.zeros(len(self.recv), np.int64)
+        self.link_hold_bytes = np.zeros(len(self.recv), np.int64)
 
     def update(self, k, xi):
         """Record xi(k) as published, take in what is wanted at frame k; returns ``(held, has)``."""
-        if exchange.publishes(k, self.n):
-            self.history[k] = xi
-            size = wire.error_size(self.run_id, k)
-            self.published_msgs += len(xi)
-            self.published_bytes += len(xi) * size
+        pub = self.sharing.decide(k, xi)
+        n_pub = int(pub.sum())
+        if n_pub:
+            self.history[k] = (xi, pub)
+            self.published_msgs += n_pub
+            self.published_bytes += n_pub * wire.error_size(self.run_id, k)
+        if self.holds and n_pub < len(pub):
+            self.history.setdefault(k, (xi, pub))
+            self.hold_msgs += len(pub) - n_pub
+            self.hold_bytes += (len(pub) - n_pub) * wire.hold_size(self.run_id, k)
         s = exchange.wanted_frame(k, self.n, self.d)
-        if s >= 0 and s != self.last:
+        if s >= 0 and s != self.last and s in self.history:
             self.last = s
-            sent = self.history[s]
-            arrive = ~exchange.lost(self.seed, self.recv, self.send, s, self.loss)
+            sent, sent_pub = self.history[s]
+            arrive = sent_pub[self.send] & ~exchange.lost(self.seed, self.recv, self.send, s, self.loss)
             self.held[arrive] = sent[self.send[arrive]]
             self.has |= arrive
             self.link_msgs += arrive
             self.link_bytes += arrive * wire.error_size(self.run_id, s)
+            if self.holds:
+                marked = ~sent_pub[self.send]
+                self.link_hold_msgs += marked
+                self.link_hold_bytes += marked * wire.hold_size(self.run_id, s)
             for old in [f for f in self.history if f < s]:
                 del self.history[old]
         return self.held, self.has
@@ -146,4 +166,7 @@ def simulate(sc: Scenario, progress=None) -> Record:
             progress(k, l)
     rec.published_msgs, rec.published_bytes = ex.published_msgs, ex.published_bytes
     rec.link_msgs, rec.link_bytes = ex.link_msgs, ex.link_bytes
+    rec.published_frames = ex.sharing.published.copy()
+    rec.hold_msgs, rec.hold_bytes = ex.hold_msgs, ex.hold_bytes
+    rec.link_hold_msgs, rec.link_hold_bytes = ex.link_hold_msgs, ex.link_hold_bytes
     return rec

@@ -26,6 +26,14 @@ import numpy as np
 from .topology import laplacian
 
 
+#: ``formation stability`` prints this for ``trigger = "event"``: the verdict is that of periodic sharing.
+EVENT_TRIGGER_NOTE = (
+    "this analysis does not cover event-triggered sharing (communication.trigger = \"event\"); the verdict "
+    "above is for errors shared every frame. Known result (Seyboth, Dimarogonas & Johansson 2013): with "
+    "event_c0 > 0 the errors only converge to a ball whose size grows with event_c0; with event_c0 = 0 and "
+    "event_alpha below the algebraic connectivity they converge.")
+
+
 def continuous_matrix(L, kp, kd, kp_c, kd_c):
     """``[[0, I], [-(kp I + kp_c L), -(kd I + kd_c L)]]`` for one axis."""
     m = L.shape[0]

@@ -3,7 +3,8 @@
 Keys (DESIGN section 8), ``<i>`` the 1-based robot id::
 
     formation/<fleet>/robot/<i>/pose     tracker -> agent i      POSE
-    formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k)
+    formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k), or HOLD (event trigger,
+                                                                 lockstep): nothing published at frame k
     formation/<fleet>/robot/<i>/cmd      agent i -> tracker      CMD    (v, omega), and for the
                                                                  record the pose used and xi_i(k)
     formation/<fleet>/truth              tracker -> supervisor   TRUTH  true and measured poses
@@ -97,6 +98,12 @@ def encode_error(run, k, i, xi, ts):
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
+def encode_hold(run, k, i):
+    """Hold marker of frame k on ``robot/<i>/error``: robot i published no error at k (event trigger,
+    lockstep only; see :mod:`formation.exchange`). Just ``r``, ``k`` and ``i``."""
+    return _packer.pack({"r": run, "k": k, "i": i})
+
+
 def encode_cmd(run, k, i, v, w, pose, xi, ts):
     """Command of frame k, with the pose the agent used and its own xi(k) for the record."""
     return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(w),
@@ -113,6 +120,11 @@ def encode_truth(run, k, q, z, ok, ts):
 def error_size(run, k) -> int:
     """Exact payload size (bytes) of an error message of frame k (floats are always float64)."""
     return len(encode_error(run, k, 1, (0.0, 0.0, 0.0, 0.0), 0.0))
+
+
+def hold_size(run, k, i=1) -> int:
+    """Exact payload size (bytes) of a hold marker of frame k from robot i."""
+    return len(encode_hold(run, k, i))
 
 
 # ---------------------------------------------------------------- decode
@@ -181,6 +193,18 @@ def decode_error(payload, run, robot):
     """-> ``(k, [ex, ey, ex', ey'], ts)``."""
     obj = unpack(payload)
     k = _header(obj, run, robot)
+    return k, _floats(obj, "x", 4), _float(obj, "ts")
+
+
+def decode_exchange(payload, run, robot):
+    """A message on ``robot/<i>/error``: an error or a hold marker.
+
+    -> ``(k, xi4, ts)`` for an error, ``(k, None, None)`` for a hold marker (exactly r, k, i).
+    """
+    obj = unpack(payload)
+    k = _header(obj, run, robot)
+    if "x" not in obj and len(obj) == 3:
+        return k, None, None
     return k, _floats(obj, "x", 4), _float(obj, "ts")
 
 

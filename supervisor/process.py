@@ -294,6 +294,7 @@ class Supervisor:
             "error": error,
             "topology": {"label": scenario.topology_label(sc.cfg), "edges": topology.edges(sc.A)},
             "bandwidth": self.recorder.bandwidth(agent_stats),
+            "published_fraction": self.recorder.published_fraction(agent_stats),
             "latency_ms": {"pose_to_command": percentiles(done.get("lat_cmd_ms")),
                            "error_delivery": percentiles(lat_err)},
             "rejected_messages": int(sum(rejected.values())),

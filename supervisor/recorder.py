@@ -96,4 +96,15 @@ class Recorder:
                 per_link[(rid - 1, j - 1)] = (msgs, nbytes)
         msgs = [per_link.get((i, j), (0, 0))[0] for i, j in zip(sc.receivers, sc.senders)]
         nbytes = [per_link.get((i, j), (0, 0))[1] for i, j in zip(sc.receivers, sc.senders)]
-        return results.bandwidth(sc, pub_msgs, pub_bytes, msgs, nbytes)
+        holds = {(rid - 1, j - 1): (n, b) for rid, s in agent_stats.items() for j, n, b in s.get("hold_links", [])}
+        hold = (sum(s.get("hold_msgs", 0) for s in agent_stats.values()),
+                sum(s.get("hold_bytes", 0) for s in agent_stats.values()),
+                [holds.get((i, j), (0, 0))[0] for i, j in zip(sc.receivers, sc.senders)],
+                [holds.get((i, j), (0, 0))[1] for i, j in zip(sc.receivers, sc.senders)])
+        return results.bandwidth(sc, pub_msgs, pub_bytes, msgs, nbytes, hold)
+
+    def published_fraction(self, agent_stats: dict) -> dict:
+        """Frames at which each robot published its error, from the agents' counters (a robot
+        without counters counts as publishing nothing), over the run's frames."""
+        n = [agent_stats.get(i + 1, {}).get("published_msgs", 0) for i in range(self.sc.m)]
+        return results.published_fraction(n, self.sc.frames)
