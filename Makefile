@@ -28,7 +28,9 @@ demo: install
 	$(BIN)/formation sweep --config experiments/scenario2.toml --out results/scenario2
 	$(BIN)/formation sweep --config experiments/comm-share.toml --out results/comm-share
 	$(BIN)/formation sweep --config experiments/comm-delay.toml --out results/comm-delay
-	@echo "figures: results/{scenario1,scenario2,comm-share,comm-delay}/*.png"
+	$(BIN)/formation sweep --config experiments/comm-event.toml --out results/comm-event
+	$(BIN)/formation sweep --config experiments/comm-event-noise.toml --out results/comm-event-noise
+	@echo "figures: results/{scenario1,scenario2,comm-share,comm-delay,comm-event,comm-event-noise}/*.png"
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

@@ -16,6 +16,12 @@ Written into the sweep folder ``D`` by :func:`sweep_figures`:
                             topology.
 ``tradeoff-share.png``      when share_every varies: P_form and P_ind against delivered bytes/s,
                             one line per topology through its sharing rates.
+``pareto-event-msgs.png``, ``pareto-event-bytes.png``  when event-triggered runs are present
+                            (``[[sweep.comm]]``): per topology, P_ind, P_form, P_total against
+                            delivered error messages/s, or delivered bytes/s; periodic sharing (solid,
+                            one point per share_every) and event-triggered sharing (dashed, one point
+                            per threshold; dotted: the same without the lockstep hold markers) on
+                            the same axes; the other figures then use the periodic runs only.
 ``delay.png``               when delay_frames varies: P_T against the delay, points the linear
                             analysis (:mod:`formation.stability`) predicts unstable marked with a red
                             cross and the predicted critical delay as a dotted line.
@@ -105,6 +111,9 @@ def sweep_figures(out_dir, rows, run_dirs) -> list[str]:
     if len(cases) > 1:
         written.append(bars_figure(os.path.join(out_dir, "indicators.png"), base_rows, cases, colours, baseline))
     written.append(bandwidth_figure(os.path.join(out_dir, "bandwidth.png"), rows, colours))
+    if any(r.get("trigger") == "event" for r in rows):
+        written += pareto_figures(out_dir, rows, colours)
+        rows = [r for r in rows if r.get("trigger") != "event"]
     axes = varied_axes(rows)
     if "share_every" in axes:
         written.append(tradeoff_figure(os.path.join(out_dir, "tradeoff-share.png"), rows, colours, axes))
@@ -365,5 +374,73 @@ def axis_figure(path, rows, colours, axes, along, xlabel, dirs=None, stability=F
     note = (" (red x: formation.stability predicts the sampled loop unstable at that delay)"
             if stability else "")
     fig.suptitle(f"indicators against {xlabel}{note}", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _event_label(r):
+    parts = [f"c0={r['event_c0']:g}"]
+    if r.get("event_c1"):
+        parts.append(f"c1={r['event_c1']:g}")
+    if r.get("event_alpha"):
+        parts.append(f"a={r['event_alpha']:g}")
+    return ",".join(parts)
+
+
+def pareto_figures(out_dir, rows, colours) -> list[str]:
+    """``pareto-event-msgs.png`` and ``pareto-event-bytes.png`` (see :func:`pareto_figure`)."""
+    return [pareto_figure(os.path.join(out_dir, "pareto-event-msgs.png"), rows, colours, "msgs"),
+            pareto_figure(os.path.join(out_dir, "pareto-event-bytes.png"), rows, colours, "bytes")]
+
+
+def pareto_figure(path, rows, colours, x="msgs"):
+    """Periodic against event-triggered sharing: one row of panels (P_ind, P_form, P_total) per topology.
+
+    ``x = "msgs"``: against delivered error messages/s; ``x = "bytes"``: against delivered bytes/s,
+    the event runs drawn twice: with the lockstep hold markers (dashed) and without them (dotted,
+    what a realtime wire carries). Periodic sharing solid, points labelled ``n=share_every``; event
+    points labelled with their threshold. Log x axis.
+    """
+    plt = _plt()
+    bw = lambda r, k: (r.get("bandwidth") or {}).get(k)  # noqa: E731
+    if x == "msgs":
+        xlabel, lines = "delivered error messages/s", {False: [("error_delivered_msgs_per_s", "-")],
+                                                       True: [("error_delivered_msgs_per_s", "--")]}
+    else:
+        xlabel, lines = "delivered bytes/s", {False: [("exchange_delivered_bytes_per_s", "-")],
+                                              True: [("exchange_delivered_bytes_per_s", "--"),
+                                                     ("error_delivered_bytes_per_s", ":")]}
+    panels = _unique((r["topology"], r["case"]) for r in rows)
+    ncases = len(_unique(r["case"] for r in rows))
+    fig, axs = plt.subplots(len(panels), 3, figsize=(13, 3.1 * len(panels)), squeeze=False)
+    for p_n, (topo, case) in enumerate(panels):
+        for event in (False, True):
+            grp = [r for r in rows if (r["topology"], r["case"]) == (topo, case) and (r.get("trigger") == "event") == event]
+            for key_x, style in lines[event]:
+                for col, key in enumerate(("P_ind", "P_form", "P_total")):
+                    pts = sorted((bw(r, key_x), r[key], r) for r in grp if _ok(bw(r, key_x)) and _ok(r[key]))
+                    pts = [p for p in pts if p[0] > 0]
+                    if not pts:
+                        continue
+                    ax = axs[p_n, col]
+                    label = ("event" + (" (no hold markers)" if style == ":" else "")) if event else "periodic"
+                    ax.plot([q[0] for q in pts], [q[1] for q in pts], style, marker="^" if event else "o", ms=4,
+                            color=colours[topo] if not event else "k", alpha=1.0 if style != ":" else 0.5,
+                            label=label)
+                    if style != ":":
+                        for px, py, r in pts:
+                            txt = _event_label(r) if event else f"n={r['share_every']}"
+                            ax.annotate(txt, (px, py), xytext=(2, 3 if event else -8), textcoords="offset points",
+                                        fontsize=5, color="k" if event else colours[topo])
+        for col, key in enumerate(("P_ind", "P_form", "P_total")):
+            ax = axs[p_n, col]
+            ax.set_xscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(key)
+            ax.set_title(topo + (f" {case}" if ncases > 1 else ""), fontsize=8)
+            ax.grid(alpha=0.3, which="both")
+        axs[p_n, 2].legend(fontsize=6)
+    fig.suptitle("periodic sharing (solid, n = share_every) against event-triggered sharing "
+                 "(dashed, c0 / c1 / alpha thresholds)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)

@@ -11,6 +11,11 @@ A sweep file is a normal run configuration (DESIGN section 6) plus a ``[sweep]``
     loss         = [0.0, 0.2]
     latency      = [0.0, 0.1]        #   [arena] latency (s)
 
+    [[sweep.comm]]                   # optional communication variants (a further axis, before the
+    label = "ev2"                    #   ones above): each a partial [communication] table, e.g.
+    trigger = "event"                #   periodic {share_every = 5} against event-triggered sharing;
+    event_c0 = 0.002                 #   label optional (default from the keys: "share5", "ev-c0_0.002")
+
     [[sweep.case]]                   # optional; without cases there is one case, "base"
     name = "ic1"
     description = "robot 1 starts behind"          # optional, for figure titles
@@ -51,7 +56,9 @@ AXES = {
     "loss": ("communication", "loss", "prob", "loss"),
     "latency": ("arena", "latency", "float0", "lat"),
 }
-SWEEP_KEYS = ("topologies", "case", *AXES)
+SWEEP_KEYS = ("topologies", "case", "comm", *AXES)
+#: event-trigger keys a row carries (they vary through [[sweep.comm]] variants).
+EVENT_KEYS = ("trigger", "event_c0", "event_c1", "event_alpha")
 CASE_KEYS = ("name", "description", "initial", "perturbation")
 TOPOLOGY_TABLE_KEYS = ("label", "preset", "edges", "generator", "k")
 MAX_RUNS = 10_000
@@ -93,24 +100,29 @@ def expand(raw: dict):
     topologies = _topologies(sw, base)
     cases = _cases(sw, base)
     axes = _axes(sw)
+    variants = _comm_variants(sw, base)
     combos = list(itertools.product(*(values for _, values in axes)))
-    total = len(topologies) * len(cases) * len(combos)
+    total = len(topologies) * len(cases) * len(combos) * len(variants)
     if total > MAX_RUNS:
         raise ConfigError(f"sweep: {total} runs in the cross product; at most {MAX_RUNS}")
     specs, names = [], set()
     for case in cases:
         for label, slug, ttable in topologies:
-            for combo in combos:
+            for (vlabel, variant), combo in itertools.product(variants, combos):
                 comm = {key: value for (key, _), value in zip(axes, combo)}
                 name = _run_name(slug, case["name"] if case["named"] else None, axes, comm)
+                if vlabel is not None:
+                    name = f"{slug}-{case['name']}-{vlabel}" if case["named"] else f"{slug}-{vlabel}"
+                    name += name_tail if (name_tail := _run_name("", None, axes, comm)) else ""
                 if name in names:
                     raise ConfigError(f"sweep: two runs would both be named {name!r}; rename a case or topology")
                 names.add(name)
                 overrides = {"topology": copy.deepcopy(ttable), "experiment": {"name": name},
-                             "communication": {}, "arena": {}}
+                             "communication": dict(variant), "arena": {}}
                 for key, value in comm.items():
                     table, k = AXES[key][0], AXES[key][1]
                     overrides[table][k] = value
+                comm = {**variant, **comm}
                 for lst in ("initial", "perturbation"):
                     if case[lst] is not None:
                         overrides[lst] = copy.deepcopy(case[lst])
@@ -237,6 +249,51 @@ def _cases(sw, base):
                     raise ConfigError(f"{where}.{exc}") from None
                 case[lst] = copy.deepcopy(item[lst])
         out.append(case)
+    return out
+
+
+def _variant_label(v):
+    if v.get("trigger") == "event":
+        parts = ["ev"] + [f"{short}_{_fmt(v[k])}" for k, short in (("event_c0", "c0"), ("event_c1", "c1"),
+                                                                   ("event_alpha", "a")) if k in v]
+    else:
+        parts = [AXES[k][3] + _fmt(v[k]) for k in ("share_every", "delay_frames", "loss") if k in v]
+    parts += [f"{k}{_fmt(x)}" for k, x in v.items() if k not in AXES and k not in EVENT_KEYS]
+    return _slug("-".join(parts) or "base")
+
+
+def _comm_variants(sw, base):
+    """``[(label, partial [communication] table)]`` of ``[[sweep.comm]]``; ``[(None, {})]`` without it."""
+    if "comm" not in sw:
+        return [(None, {})]
+    items = sw["comm"]
+    if not isinstance(items, list) or not items:
+        raise ConfigError(f"sweep.comm: expected an array of tables [[sweep.comm]], got {items!r}")
+    known = list(config.SCHEMA["communication"])
+    out, seen = [], {}
+    for n, item in enumerate(items):
+        where = f"sweep.comm[{n}]"
+        if not isinstance(item, dict):
+            raise ConfigError(f"{where}: expected a table, got {item!r}")
+        for key in item:
+            if key != "label" and key not in known:
+                raise ConfigError(f"{where}.{key}: unknown key (known: label, {', '.join(known)})")
+        variant = {k: v for k, v in item.items() if k != "label"}
+        try:
+            resolved = config.with_overrides(base, communication=variant)["communication"]
+        except ConfigError as exc:
+            msg = str(exc)
+            raise ConfigError(f"{where}.{msg[len('communication.'):]}" if msg.startswith("communication.")
+                              else f"{where}: {msg}") from None
+        variant = {k: resolved[k] for k in variant}
+        label = item.get("label", _variant_label(variant))
+        if not isinstance(label, str) or not _SAFE.match(label):
+            raise ConfigError(f"{where}.label: expected letters, digits, '.', '_' or '-' "
+                              f"(it becomes part of a folder name), got {label!r}")
+        if label in seen:
+            raise ConfigError(f"{where}: duplicate variant {label!r} (also sweep.comm[{seen[label]}]); give it a label")
+        seen[label] = n
+        out.append((label, variant))
     return out
 
 
@@ -387,6 +444,8 @@ def row(spec: RunSpec, summary: dict) -> dict:
         "delay_frames": cfg["communication"]["delay_frames"],
         "loss": cfg["communication"]["loss"],
         "latency": cfg["arena"]["latency"],
+        **{k: cfg["communication"][k] for k in EVENT_KEYS},
+        "published_fraction": (summary.get("published_fraction") or {}).get("total"),
         "P_ind": _num(summary.get("P_ind")),
         "P_form": _num(summary.get("P_form")),
         "P_total": _num(summary.get("P_total")),
@@ -413,7 +472,9 @@ def _num(x):
 CSV_COLUMNS = ("name", "topology", "case", "share_every", "delay_frames", "loss", "latency",
                "P_ind", "P_form", "P_total", "frames", "edges",
                "error_msgs_per_s", "error_payload_bytes_per_s", "error_delivered_bytes_per_s",
-               "error_delivered_msgs_per_s", "predicted_stable", "spectral_radius", "mode", "error")
+               "error_delivered_msgs_per_s", "predicted_stable", "spectral_radius", "mode", "error",
+               *EVENT_KEYS, "published_fraction", "hold_msgs_per_s", "hold_delivered_bytes_per_s",
+               "exchange_delivered_bytes_per_s")
 
 
 def csv_record(r: dict) -> dict:
@@ -421,10 +482,12 @@ def csv_record(r: dict) -> dict:
     bw = r.get("bandwidth") or {}
     pred = r.get("predicted") or {}
     out = {k: r.get(k) for k in ("name", "topology", "case", "share_every", "delay_frames", "loss", "latency",
-                                 "P_ind", "P_form", "P_total", "frames", "mode", "error")}
+                                 "P_ind", "P_form", "P_total", "frames", "mode", "error",
+                                 *EVENT_KEYS, "published_fraction")}
     out["edges"] = bw.get("edges", len(r.get("edges") or []))
     for k in ("error_msgs_per_s", "error_payload_bytes_per_s", "error_delivered_bytes_per_s",
-              "error_delivered_msgs_per_s"):
+              "error_delivered_msgs_per_s", "hold_msgs_per_s", "hold_delivered_bytes_per_s",
+              "exchange_delivered_bytes_per_s"):
         out[k] = bw.get(k)
     out["predicted_stable"] = pred.get("stable")
     out["spectral_radius"] = pred.get("spectral_radius")
@@ -474,17 +537,37 @@ def varied_axes(rows) -> list[str]:
     return [k for k in AXES if len({r[k] for r in rows}) > 1]
 
 
+def _event_columns(rows):
+    """Trigger columns of the tables when event-triggered runs are present: the varied event keys,
+    the published fraction and the hold-marker bytes/s delivered."""
+    if not any(r.get("trigger") == "event" for r in rows):
+        return [], []
+    keys = [k for k in EVENT_KEYS if len({r.get(k) for r in rows}) > 1]
+    return keys, ["sent %", "hold B/s"]
+
+
+def _event_cells(r, keys, extra):
+    cells = [_fmt(r.get(k)) for k in keys]
+    if extra:
+        pf = r.get("published_fraction")
+        hold = (r.get("bandwidth") or {}).get("hold_delivered_bytes_per_s")
+        cells += ["-" if pf is None else f"{100 * pf:.1f}", "-" if hold is None else f"{hold:.0f}"]
+    return cells
+
+
 def format_table(rows) -> str:
     """Plain-text table: topology, case, the varied communication axes, P_ind, P_form, P_total, B/s."""
     rows = list(rows)
     axes = varied_axes(rows)
-    head = ["topology", "case", *axes, "P_ind", "P_form", "P_total", "delivered B/s"]
+    ekeys, eextra = _event_columns(rows)
+    head = ["topology", "case", *axes, *ekeys, "P_ind", "P_form", "P_total", "delivered B/s", *eextra]
     body = []
     for r in rows:
         bw = (r.get("bandwidth") or {}).get("error_delivered_bytes_per_s")
-        cells = [str(r["topology"]), str(r["case"]), *(_fmt(r[a]) for a in axes)]
+        cells = [str(r["topology"]), str(r["case"]), *(_fmt(r[a]) for a in axes), *(_fmt(r.get(k)) for k in ekeys)]
         cells += ["-" if r.get(k) is None else f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append("-" if bw is None else f"{bw:.0f}")
+        cells += _event_cells(r, [], eextra)
         if r.get("error"):
             cells[-1] += "  (failed)"
         body.append(cells)
@@ -499,13 +582,15 @@ def markdown_table(rows) -> str:
     """The same table in Markdown (for docs)."""
     rows = list(rows)
     axes = varied_axes(rows)
-    head = ["topology", "case", *axes, "P_ind", "P_form", "P_total", "delivered B/s"]
+    ekeys, eextra = _event_columns(rows)
+    head = ["topology", "case", *axes, *ekeys, "P_ind", "P_form", "P_total", "delivered B/s", *eextra]
     out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + "|"]
     for r in rows:
         bw = (r.get("bandwidth") or {}).get("error_delivered_bytes_per_s")
-        cells = [str(r["topology"]), str(r["case"]), *(_fmt(r[a]) for a in axes)]
+        cells = [str(r["topology"]), str(r["case"]), *(_fmt(r[a]) for a in axes), *(_fmt(r.get(k)) for k in ekeys)]
         cells += ["-" if r.get(k) is None else f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append("-" if bw is None else f"{bw:.0f}")
+        cells += _event_cells(r, [], eextra)
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 

@@ -63,7 +63,8 @@ name = "ic2"
     s = next(s for s in specs if s.name == "C-ic2-share5-delay2-lat0.1")
     assert (s.topology, s.case) == ("C", "ic2")
     assert s.comm == {"share_every": 5, "delay_frames": 2, "loss": 0.0, "latency": 0.1}
-    assert s.cfg["communication"] == {"share_every": 5, "delay_frames": 2, "loss": 0.0}
+    assert s.cfg["communication"] == {"share_every": 5, "delay_frames": 2, "loss": 0.0, "trigger": "periodic",
+                                      "event_c0": 0.0, "event_c1": 0.0, "event_alpha": 0.0}
     assert s.cfg["arena"]["latency"] == 0.1
     assert s.cfg["topology"]["preset"] == "C"
     assert "sweep" not in base and "sweep" not in s.cfg
