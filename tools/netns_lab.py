@@ -24,6 +24,14 @@ Leaving the ``with`` block (normally, by an exception, by Ctrl-C, or at
 interpreter exit through ``atexit``) kills every process group it started and
 deletes every namespace it made.
 
+Capped links: ``lab.cap(host, rate_bit=..., burst_bytes=..., latency_s=...)`` puts a token-bucket
+filter (``tc qdisc ... tbf``) on both ends of the host's link: its own ``eth0`` (what it sends) and
+its port on the bridge (what it receives), so each direction carries at most ``rate_bit`` bit/s
+(the L2 frame bytes count), bursts of ``burst_bytes`` pass at line rate, and a packet that would
+wait longer than ``latency_s`` in the queue is dropped. :meth:`Lab.qdisc_stats` reads the filters'
+sent/dropped/overlimit counters. (``netem`` is not available on every kernel; ``tbf`` is checked by
+:func:`tbf_unavailable_reason`.)
+
 Run ``python tools/netns_lab.py zenoh {router,pub,sub} ...`` for the plain-Zenoh
 probes the harness self-test uses (no project code involved).
 """
@@ -77,6 +85,27 @@ def unavailable_reason():
             return f"bridges cannot be created here: {r.stderr.strip()}"
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"`ip netns` is unavailable: {exc}"
+    finally:
+        _ip("netns", "del", probe, check=False)
+    return None
+
+
+def tbf_unavailable_reason():
+    """Why ``tc qdisc ... tbf`` cannot cap a link here (None when it can); needs a working lab first."""
+    if shutil.which("tc") is None:
+        return "iproute2's `tc` is not installed"
+    probe = f"{FAMILY}{os.getpid()}-tbfprobe"
+    try:
+        _ip("netns", "add", probe)
+        _ip("-n", probe, "link", "add", "p0", "type", "veth", "peer", "name", "p1")
+        _ip("-n", probe, "link", "set", "p0", "up")
+        r = subprocess.run(["ip", "netns", "exec", probe, "tc", "qdisc", "replace", "dev", "p0", "root", "tbf",
+                            "rate", "1mbit", "burst", "4kb", "latency", "50ms"],
+                           capture_output=True, text=True, timeout=10)
+        if r.returncode != 0:
+            return f"the tbf qdisc is unavailable here: {r.stderr.strip()}"
+    except (OSError, subprocess.TimeoutExpired, LabError) as exc:
+        return f"cannot probe tbf: {exc}"
     finally:
         _ip("netns", "del", probe, check=False)
     return None
@@ -282,6 +311,41 @@ class Lab:
     def pid_netns_inode(self, pid):
         return os.stat(f"/proc/{pid}/ns/net").st_ino
 
+    def _port(self, host):
+        """The bridge port (in the switch namespace) of ``host``'s link."""
+        return f"p{list(self.hosts).index(host)}"
+
+    def _link_ends(self, host):
+        return ((self.ns(host), IFACE, "tx"), (self.switch, self._port(host), "rx"))
+
+    def cap(self, host, rate_bit, burst_bytes=None, latency_s=0.05):
+        """Cap ``host``'s link to ``rate_bit`` bit/s in each direction with a tbf qdisc (see the module doc).
+
+        ``burst_bytes`` defaults to 5 ms at the rate, at least two full-size frames (3028 B).
+        Replaces an earlier cap; :meth:`uncap` removes it.
+        """
+        if not rate_bit > 0:
+            raise LabError(f"cap {host}: rate must be > 0 bit/s, got {rate_bit!r}")
+        burst = int(burst_bytes if burst_bytes is not None else max(3028, rate_bit / 8 * 0.005))
+        for ns, dev, _dir in self._link_ends(host):
+            self.exec_(ns, ["tc", "qdisc", "replace", "dev", dev, "root", "tbf", "rate", f"{int(rate_bit)}bit",
+                            "burst", str(burst), "latency", f"{latency_s * 1000.0:g}ms"])
+        return {"rate_bit": int(rate_bit), "burst_bytes": burst, "latency_s": float(latency_s)}
+
+    def uncap(self, host):
+        """Remove the cap of ``host``'s link (back to the default qdisc)."""
+        for ns, dev, _dir in self._link_ends(host):
+            self.exec_(ns, ["tc", "qdisc", "del", "dev", dev, "root"], check=False)
+
+    def qdisc_stats(self, host):
+        """``{"tx": {...}, "rx": {...}}`` of ``host``'s link: the root qdisc's ``kind`` and its counters
+        ``sent_bytes``, ``sent_packets``, ``dropped``, ``overlimits`` (tx: what the host sent, rx: what it got)."""
+        out = {}
+        for ns, dev, direction in self._link_ends(host):
+            r = self.exec_(ns, ["tc", "-s", "qdisc", "show", "dev", dev, "root"])
+            out[direction] = parse_qdisc_stats(r.stdout)
+        return out
+
     def counters(self, hosts=None):
         """``{host: {tx_bytes, rx_bytes, tx_packets, rx_packets}}`` of each host's ``eth0``,
         read from ``/sys/class/net/eth0/statistics`` inside its namespace."""
@@ -345,6 +409,19 @@ class Lab:
     def leftovers(self):
         """Our namespaces that still exist (should be none after close)."""
         return [ns for ns in list_namespaces() if ns.startswith(self.prefix)]
+
+
+_QDISC = re.compile(r"qdisc (\S+) .*?Sent (\d+) bytes (\d+) pkt \(dropped (\d+), overlimits (\d+)", re.S)
+
+
+def parse_qdisc_stats(text):
+    """Counters of the first qdisc in ``tc -s qdisc show`` output (zeros when none is shown)."""
+    m = _QDISC.search(text)
+    if not m:
+        return {"kind": None, "sent_bytes": 0, "sent_packets": 0, "dropped": 0, "overlimits": 0}
+    kind, sent, pkts, dropped, over = m.groups()
+    return {"kind": kind, "sent_bytes": int(sent), "sent_packets": int(pkts), "dropped": int(dropped),
+            "overlimits": int(over)}
 
 
 def delta(before, after):
