@@ -546,8 +546,9 @@ def _event_columns(rows):
     return keys, ["sent %", "hold B/s"]
 
 
-def _event_cells(r, keys, extra):
-    cells = [_fmt(r.get(k)) for k in keys]
+def _event_cells(r, extra):
+    """The "sent %" and "hold B/s" cells of a row (none when ``extra`` is empty)."""
+    cells = []
     if extra:
         pf = r.get("published_fraction")
         hold = (r.get("bandwidth") or {}).get("hold_delivered_bytes_per_s")
@@ -567,7 +568,7 @@ def format_table(rows) -> str:
         cells = [str(r["topology"]), str(r["case"]), *(_fmt(r[a]) for a in axes), *(_fmt(r.get(k)) for k in ekeys)]
         cells += ["-" if r.get(k) is None else f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append("-" if bw is None else f"{bw:.0f}")
-        cells += _event_cells(r, [], eextra)
+        cells += _event_cells(r, eextra)
         if r.get("error"):
             cells[-1] += "  (failed)"
         body.append(cells)
@@ -590,7 +591,7 @@ def markdown_table(rows) -> str:
         cells = [str(r["topology"]), str(r["case"]), *(_fmt(r[a]) for a in axes), *(_fmt(r.get(k)) for k in ekeys)]
         cells += ["-" if r.get(k) is None else f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append("-" if bw is None else f"{bw:.0f}")
-        cells += _event_cells(r, [], eextra)
+        cells += _event_cells(r, eextra)
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 

@@ -15,8 +15,8 @@ latency L``, :meth:`netns_lab.Lab.cap`); router, tracker and supervisor are not 
   filters dropped.
 
 A run *holds* at a capacity when it recorded every frame, P_T is within 10% of the uncapped run
-and its late commands are at most 2 percentage points above the uncapped run's (on a loaded
-2-core machine some commands are late even uncapped); the report gives, per case, the lowest capacity that held and the highest that
+and its late commands are at most 10 percentage points above the uncapped run's (on a loaded
+2-core machine 5-13% of the commands are late even uncapped, from run to run); the report gives, per case, the lowest capacity that held and the highest that
 did not, next to the bytes the uncapped run put on the busier direction of a robot's link.
 
     sudo .venv/bin/python tools/netns_capped.py --out docs/capped       # table, json and figure
@@ -49,9 +49,9 @@ CASES = {
     "B-event": ("B", {"trigger": "event", "event_c0": 0.005}),
 }
 #: kbit/s per direction, None = uncapped
-DEFAULT_CAPS = [None, 1000, 400, 250, 160, 120, 80, 48, 24]
+DEFAULT_CAPS = [None, 1000, 400, 250, 200, 160, 120, 80, 48, 24]
 HOLD_PT = 0.10          # P_T within 10% of the uncapped run
-HOLD_LATE = 0.02        # late commands at most 2 percentage points above the uncapped run
+HOLD_LATE = 0.10        # late commands at most 10 percentage points above the uncapped run
 
 
 def write_config(path, case, duration, fleet):
@@ -230,7 +230,7 @@ def _cell(x, fmt):
 
 def markdown(report):
     head = ["case", "cap kbit/s", "P_total", "complete", "late cmds", "pose→cmd p50 / p99 ms",
-            "robot wire tx / rx kbit/s (wall)", "dropped pkts", "holds"]
+            "robot wire tx / rx kbit/s", "dropped pkts", "holds"]
     out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 2) + ":---:|"]
     for e in report["runs"]:
         lat = e["latency_ms"]
@@ -238,18 +238,22 @@ def markdown(report):
             e["case"], "uncapped" if e["cap_kbit"] is None else f"{e['cap_kbit']:g}",
             _cell(e["P_total"], ".4f"), "yes" if e["complete"] else f"no ({e['missing_frames']} missing)",
             f"{100 * e['late_fraction']:.1f}%", f"{_cell(lat['p50'], '.1f')} / {_cell(lat['p99'], '.1f')}",
-            f"{e['robot_wire_tx_bytes_per_wall_s'] * 8 / 1000:.1f} / {e['robot_wire_rx_bytes_per_wall_s'] * 8 / 1000:.1f}",
+            f"{e['robot_wire_tx_bytes_per_s'] * 8 / 1000:.1f} / {e['robot_wire_rx_bytes_per_s'] * 8 / 1000:.1f}",
             str(e["filter_dropped_packets"]), {None: "-", True: "yes", False: "**no**"}[e["holds"]]]) + " |")
     out.append("")
-    out.append("| case | uncapped wire need (busier direction, per robot and s of experiment) | error payload delivered per robot "
-               "| lowest cap that held | highest cap that broke |")
-    out.append("|---|---:|---:|---:|---:|")
+    out.append("| case | uncapped wire need (busier direction, per robot) | error payload delivered per robot "
+               "| lowest cap that held | highest cap that broke | lowest held / need |")
+    out.append("|---|---:|---:|---:|---:|---:|")
     for case, c in report["cases"].items():
-        out.append(f"| {case} | {_cell(c['uncapped_robot_wire_kbit'], '.1f')} kbit/s | "
+        need, held = c["uncapped_robot_wire_kbit"], c["lowest_cap_held_kbit"]
+        out.append(f"| {case} | {_cell(need, '.1f')} kbit/s | "
                    f"{_cell(c['uncapped_error_payload_kbit'], '.1f')} kbit/s | "
-                   f"{_cell(c['lowest_cap_held_kbit'], 'g')} kbit/s | {_cell(c['highest_cap_broken_kbit'], 'g')} kbit/s |")
+                   f"{_cell(held, 'g')} kbit/s | {_cell(c['highest_cap_broken_kbit'], 'g')} kbit/s | "
+                   f"{_cell(held / need if held and need else None, '.2f')} |")
     m = report["machine"]
     out.append("")
+    out.append("robot wire: the mean agent host's interface bytes over the whole supervisor run, per second of "
+               "experiment time; late cmds: commands not back at the tracker within their frame")
     out.append(f"{report['duration_s']:g} s realtime runs; tbf burst {report['burst_bytes'] or 'default'} B, queue "
                f"latency {report['queue_latency_s'] * 1000:g} ms; {m['cores']} cores, Linux {m['kernel']}")
     return "\n".join(out)
