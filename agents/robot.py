@@ -83,6 +83,8 @@ class RobotBrain:
         Returns ``(outputs, reject_reason)``."""
         if j not in self.buf:
             return [], "wrong robot"
+        if xi is None and not self.holds:
+            return [], "unexpected hold"     # only the event trigger in lockstep sends hold markers
         if k <= self.used[j] or k in self.buf[j]:
             return [], "stale"
         if k > max(self.next_k, self.last_pose_k) + self.delay + self.share + HORIZON:

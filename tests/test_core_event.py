@@ -195,3 +195,26 @@ def test_stability_says_it_does_not_cover_event_trigger(tmp_path):
     p = subprocess.run([sys.executable, "-m", "formation.cli", "stability", "--config", str(cfg)],
                        capture_output=True, text=True, timeout=60)
     assert "event-triggered" not in p.stdout
+
+
+def test_robot_brain_lockstep_waits_for_error_or_hold_and_rejects_unexpected_holds():
+    from agents.robot import RobotBrain
+    base = {"topology": {"edges": ["2->1"]}, "trajectory": {"robots": 2}}
+    ev = scenario.build(resolved({**base, "communication": {"trigger": "event", "event_c0": 1.0}}))
+    b = RobotBrain(ev, 0, realtime=False)
+    out, why = b.on_pose(0, [0.0, 0.0, 0.0], True)
+    assert why is None and [o[0] for o in out] == ["error"]              # frame 0 always publishes
+    assert b.waiting_for() == [1]                                         # waits for robot 2's frame 0
+    out, why = b.on_error(1, 0, [0.01, 0.0, 0.0, 0.0], 69)
+    assert why is None and [o[0] for o in out] == ["cmd"]
+    out, why = b.on_pose(1, [0.0, 0.0, 0.0], True)
+    assert [o[0] for o in out] == ["hold"]                                # below c0 = 1: a marker
+    out, why = b.on_error(1, 1, None, 18)                                 # robot 2 sent nothing new either
+    assert why is None and [o[0] for o in out] == ["cmd"]
+    assert b.held[1].tolist() == [0.01, 0.0, 0.0, 0.0]                    # still holds xi_2(0)
+    assert (b.link_msgs[1], b.hold_msgs[1], b.hold_bytes[1]) == (1, 1, 18)
+    # periodic sharing, or realtime: a hold marker is counted as bad input and dropped
+    for sc, rt in ((scenario.build(resolved(base)), False), (ev, True)):
+        b = RobotBrain(sc, 0, realtime=rt)
+        b.on_pose(0, [0.0, 0.0, 0.0], True)
+        assert b.on_error(1, 0, None, 18) == ([], "unexpected hold")
