@@ -30,6 +30,11 @@ def print_indicators(summary, file=sys.stdout):
         print(f"error exchange: {bw['error_msgs_per_s']:.1f} msg/s, {bw['error_payload_bytes_per_s']:.0f} B/s "
               f"published, {bw['error_delivered_bytes_per_s']:.0f} B/s delivered over {bw['edges']} edges",
               file=file)
+        pf = summary.get("published_fraction") or {}
+        if bw.get("hold_msgs_per_s") or (pf.get("total") is not None and pf["total"] < 1.0):
+            print(f"published at {100.0 * pf.get('total', 0.0):.1f}% of the frames; hold markers "
+                  f"{bw.get('hold_msgs_per_s', 0.0):.1f} msg/s, {bw.get('hold_delivered_bytes_per_s', 0.0):.0f} B/s "
+                  f"delivered", file=file)
 
 
 def cmd_reference(args):
