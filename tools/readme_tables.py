@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/readme_tables.py [results]
 
-Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json.
+Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json, and comm-event and
+comm-event-noise when present.
 """
 import json
 import os
@@ -41,6 +42,27 @@ def simple(runs, axis=None):
         print("| " + " | ".join(cells) + " |")
 
 
+def sharing_label(r):
+    if r.get("trigger") != "event":
+        return f"periodic n = {r['share_every']}"
+    label = f"event c0 = {1000 * r['event_c0']:g} mm"
+    if r.get("event_c1"):
+        label += f" + {100 * r['event_c1']:g} cm·e^(−{r['event_alpha']:g} t)"
+    return label
+
+
+def event(runs):
+    """Periodic against event-triggered sharing: published fraction, indicators, error and marker bytes."""
+    print("| topology | sharing | sent | P_ind | P_form | P_total | error B/s | + markers B/s |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for r in runs:
+        bw = r["bandwidth"]
+        pf = r.get("published_fraction")
+        print(f"| {r['topology']} | {sharing_label(r)} | {'-' if pf is None else f'{100 * pf:.1f}%'} | "
+              + " | ".join(f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total"))
+              + f" | {bw['error_delivered_bytes_per_s']:.0f} | {bw.get('hold_delivered_bytes_per_s', 0):.0f} |")
+
+
 def main():
     root = sys.argv[1] if len(sys.argv) > 1 else "results"
     print("## scenario1\n")
@@ -56,6 +78,10 @@ def main():
     print("|---|" + "|".join(["---:"] * len(delays)) + "|")
     for t in dict.fromkeys(r["topology"] for r in runs):
         print(f"| {t} | " + " | ".join(f"{r['P_total']:.4f}" for r in runs if r["topology"] == t) + " |")
+    for name in ("comm-event", "comm-event-noise"):
+        if os.path.exists(os.path.join(root, name, "sweep.json")):
+            print(f"\n## {name}\n")
+            event(load(root, name))
 
 
 if __name__ == "__main__":
