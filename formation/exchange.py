@@ -135,3 +135,11 @@ class Sharing:
             self.last[pub] = xi[pub]
         self.published += pub
         return pub
+
+
+def publications(comm: dict, dt: float, xi) -> np.ndarray:
+    """Bool ``(l, m)``: who published at each frame, for errors ``xi`` ``(l, m, 4)`` in frame order
+    (the same decisions as the run that produced them; a NaN row publishes only at k = 0)."""
+    xi = np.asarray(xi, dtype=float)
+    sharing = Sharing(comm, dt, xi.shape[1])
+    return np.array([sharing.decide(k, xi[k]) for k in range(len(xi))], bool).reshape(len(xi), xi.shape[1])

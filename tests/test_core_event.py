@@ -218,3 +218,21 @@ def test_robot_brain_lockstep_waits_for_error_or_hold_and_rejects_unexpected_hol
         b = RobotBrain(sc, 0, realtime=rt)
         b.on_pose(0, [0.0, 0.0, 0.0], True)
         assert b.on_error(1, 0, None, 18) == ([], "unexpected hold")
+
+
+def test_foxglove_link_schedule_follows_the_event_trigger():
+    """The /links channel of run.mcap and the live view: with the event trigger, the per-frame deliveries
+    recomputed from the recorded errors add up to the reference's per-link counts."""
+    pytest.importorskip("foxglove")
+    from formation import foxglove_view
+    cfg = resolved({"experiment": {"duration": 4.0, "seed": 5}, "topology": {"preset": "E"},
+                    "initial": [{"robot": 2, "offset": [0.05, -0.05, 0.2]}],
+                    "communication": {"trigger": "event", "event_c0": 0.003, "delay_frames": 2, "loss": 0.2}})
+    sc = scenario.build(cfg)
+    rec = simulation.simulate(sc)
+    msgs, nbytes = foxglove_view.link_schedule(sc, None, rec.xi)
+    assert msgs.sum(axis=0).tolist() == rec.link_msgs.tolist()
+    assert nbytes.sum(axis=0).tolist() == rec.link_bytes.tolist()
+    assert 0 < msgs.sum() < 0.5 * sc.frames * len(sc.receivers)
+    with pytest.raises(ValueError):
+        foxglove_view.link_schedule(sc)
