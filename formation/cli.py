@@ -30,6 +30,11 @@ def print_indicators(summary, file=sys.stdout):
         print(f"error exchange: {bw['error_msgs_per_s']:.1f} msg/s, {bw['error_payload_bytes_per_s']:.0f} B/s "
               f"published, {bw['error_delivered_bytes_per_s']:.0f} B/s delivered over {bw['edges']} edges",
               file=file)
+        pf = summary.get("published_fraction") or {}
+        if bw.get("hold_msgs_per_s") or (pf.get("total") is not None and pf["total"] < 1.0):
+            print(f"published at {100.0 * pf.get('total', 0.0):.1f}% of the frames; hold markers "
+                  f"{bw.get('hold_msgs_per_s', 0.0):.1f} msg/s, {bw.get('hold_delivered_bytes_per_s', 0.0):.0f} B/s "
+                  f"delivered", file=file)
 
 
 def cmd_reference(args):
@@ -58,6 +63,8 @@ def cmd_stability(args):
     verdict = stability.analyse(sc.A, sc.gains, sc.dt, delay)
     verdict["topology"] = {"label": scenario.topology_label(cfg), "edges": topology.edges(sc.A)}
     verdict["gains"] = cfg["gains"]
+    if cfg["communication"]["trigger"] == "event":
+        verdict["not_covered"] = stability.EVENT_TRIGGER_NOTE
     if args.json:
         print(json.dumps(verdict))
     else:
@@ -71,6 +78,8 @@ def cmd_stability(args):
         print(f"discrete:   frame period {d['frame_period']:.6f} s, neighbour errors {d['delay_frames']} frame(s) late,"
               f" spectral radius {d['spectral_radius']:.6f} -> {'stable' if d['stable'] else 'UNSTABLE'}")
         print("verdict: " + ("stable" if verdict["stable"] else "UNSTABLE"))
+        if "not_covered" in verdict:
+            print("note: " + verdict["not_covered"])
     return 0 if verdict["stable"] else 1
 
 
