@@ -4,17 +4,29 @@ Inputs:  ``formation/<fleet>/run`` (prepare/start/end/abort), ``robot/<i>/pose``
          ``robot/<j>/error`` for each j the robot receives from (this run's topology).
 Outputs: ``robot/<i>/error``, ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
          token ``alive/agent/<i>``.
+
+Reliability: the pose is state (only the newest queued frame waits); a pose or error is
+accepted only for a frame this robot can use (below the run's length; lockstep: the frame
+expected, or the one just done, which a re-sent pose asks again, and errors no further ahead
+than that; realtime: no further ahead than the wall clock allows since the first pose). A new
+prepare while a run is in progress is refused (answered with an error, the run unaffected)
+until that run has been idle for :data:`RUN_IDLE` s. Started while a realtime run is in
+progress (a restarted agent), it fetches the running configuration from the supervisor's
+``config`` queryable and rejoins at once.
 """
 from __future__ import annotations
 
 import time
+from collections import deque
 
-from formation import config, node, scenario, wire
+from formation import config, controller, node, scenario, wire
 from formation.config import ConfigError
 
 from .robot import RobotBrain
 
-LATENCY_SAMPLES_MAX = 200_000
+LATENCY_SAMPLES_MAX = wire.SAMPLES_MAX
+RUN_IDLE = 20.0        # s without a pose after which a run in progress no longer blocks a new prepare
+REALTIME_AHEAD = 15    # realtime: frames a pose or error may be ahead of the agent's wall-clock estimate
 
 
 class Agent:
@@ -29,8 +41,16 @@ class Agent:
         self.err_pub = node.publisher(session, wire.error_key(fleet, robot_id))
         self.cmd_pub = node.publisher(session, wire.cmd_key(fleet, robot_id))
         self.stats_pub = node.publisher(session, wire.stats_key(fleet, "agent", robot_id))
-        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run"),
-                     self.inbox.subscribe(session, wire.pose_key(fleet, robot_id), "pose")]
+        self.frames = 0                      # frames of the current run (bounds every frame number)
+        self.t_activity = 0.0
+        self.rejoined = False
+        self.first_frame = None
+        self.clock = None                    # realtime: (k, time) of the first pose accepted
+        self.sent_errors = deque()           # lockstep: recent error payloads, re-sent when asked
+        self.sent_cmd = None                 # lockstep: (k, payload) of the last command
+        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run", decode=self._decode_run),
+                     self.inbox.subscribe(session, wire.pose_key(fleet, robot_id), "pose", cap=wire.DATA_MAX,
+                                          decode=self._decode_pose, latest=True)]
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "agent", robot_id))
         self._reset_counters()
 
@@ -38,22 +58,68 @@ class Agent:
         self.rejected = {}
         self.published_msgs = 0
         self.published_bytes = 0
+        self.duplicates = 0
         self.lat_err = []
+        self.inbox.take_dropped()
+        self.inbox.superseded = 0
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
 
-    # ------------------------------------------------------------ control plane
-    def on_run(self, payload):
+    # ------------------------------------------------------------ decoders (on Zenoh's threads)
+    @staticmethod
+    def _decode_run(_key, payload):
+        return wire.decode_run(payload)
+
+    def _decode_pose(self, _key, payload):
+        run = self.run
+        if run is None:
+            raise wire.Reject("no run")
+        k, p, ok, ts = wire.decode_pose(payload, run, self.id, self.frames)
+        return k, (run, k, p, ok, ts)
+
+    def _error_decoder(self, j):
+        def decode(_key, payload):
+            run = self.run
+            if run is None:
+                raise wire.Reject("no run")
+            return run, wire.decode_error(payload, run, j + 1, self.frames), len(payload)
+        return decode
+
+    def rejoin(self):
+        """Started during a realtime run (a restarted agent): take part in it at once."""
         try:
-            msg = wire.decode_control(payload)
-        except wire.Reject as r:
-            self.reject(str(r))
-            return
-        op, run = msg.get("op"), msg["r"]
+            for reply in self.s.get(wire.config_key(self.fleet), timeout=1.0):
+                if reply.ok is None:
+                    continue
+                try:
+                    found = wire.decode_config_reply(reply.ok.payload.to_bytes())
+                except wire.Reject as r:
+                    self.reject(str(r))
+                    continue
+                if found is None or found[0] == self.run:
+                    continue
+                run, cfg = found
+                if isinstance(cfg.get("experiment"), dict) and cfg["experiment"].get("mode") == "realtime":
+                    self.prepare(run, cfg)
+                    self.rejoined = self.brain is not None
+        except Exception as exc:               # no supervisor, or a reply that does not decode: no run to join
+            self.reject(f"rejoin: {type(exc).__name__}")
+
+    # ------------------------------------------------------------ control plane
+    def busy(self):
+        """A run is in progress (prepared and not idle for RUN_IDLE s)."""
+        return self.run is not None and time.monotonic() - self.t_activity < RUN_IDLE
+
+    def on_run(self, msg):
+        op, run = msg.op, msg.run
         if op == "prepare":
             if run != self.run:
-                self.prepare(run, msg.get("cfg"))
+                if self.busy():
+                    self.reject("busy")
+                    self.ack(run, f"agent {self.id}: busy with run {self.run} (refusing run {run})")
+                else:
+                    self.prepare(run, msg.cfg)
             elif self.brain is not None:
                 self.ack(run, None)
         elif run != self.run:
@@ -70,25 +136,34 @@ class Agent:
         try:
             cfg = config.from_wire(cfg)
             sc = scenario.build(cfg)
-        except ConfigError as exc:
+        except (ConfigError, ArithmeticError, ValueError, TypeError, KeyError) as exc:
             self.reject("bad config")
             self.ack(run, f"agent {self.id}: bad configuration: {exc}")
             return
         self.teardown()
         self._reset_counters()
+        self.rejoined = False
         if self.id > sc.m:
             return                          # not part of this run
-        self.run = run
         self.brain = RobotBrain(sc, self.id - 1, cfg["experiment"]["mode"] == "realtime")
+        self.frames = sc.frames
+        self.t_activity = time.monotonic()
+        self.first_frame = None
+        self.clock = None
+        self.sent_errors = deque(maxlen=sc.comm["delay_frames"] + sc.comm["share_every"] + 1)
+        self.sent_cmd = None
+        self.run = run
         for j in self.brain.nbrs:           # only the robots this one receives from
-            self.err_subs.append(self.inbox.subscribe(self.s, wire.error_key(self.fleet, j + 1), j))
+            self.err_subs.append(self.inbox.subscribe(self.s, wire.error_key(self.fleet, j + 1), j,
+                                                      cap=wire.DATA_MAX, decode=self._error_decoder(j)))
         self.ack(run, None)
 
     def ack(self, run, error):
-        msg = {"r": run, "op": "ready" if error is None else "error", **node.identity("agent", self.id)}
-        if error:
-            msg["why"] = error
-        self.stats_pub.put(wire.pack(msg))
+        ident = node.identity("agent", self.id)
+        if error is None:
+            self.stats_pub.put(wire.encode_stats(run, "ready", ident))
+        else:
+            self.stats_pub.put(wire.encode_stats(run, "error", ident, why=error))
 
     def teardown(self):
         node.close_quietly(*self.err_subs)
@@ -100,14 +175,16 @@ class Agent:
         b = self.brain
         if b is None:
             return
-        self.stats_pub.put(wire.pack({
-            "r": self.run, "op": "stats", **node.identity("agent", self.id),
-            "published_msgs": self.published_msgs, "published_bytes": self.published_bytes,
-            "links": [[j + 1, b.link_msgs[j], b.link_bytes[j]] for j in b.nbrs],
-            "lost": b.lost_msgs, "rejected": self.rejected,
-            "frames": b.next_k if not b.realtime else b.last_pose_k + 1,
-            "lat_err_ms": self.lat_err,
-        }))
+        for why, n in self.inbox.take_dropped().items():
+            self.rejected[why] = self.rejected.get(why, 0) + n
+        self.stats_pub.put(wire.encode_stats(
+            self.run, "stats", node.identity("agent", self.id),
+            published_msgs=self.published_msgs, published_bytes=self.published_bytes,
+            links=[[j + 1, b.link_msgs[j], b.link_bytes[j]] for j in b.nbrs],
+            lost=b.lost_msgs, rejected=self.rejected,
+            frames=b.next_k if not b.realtime else b.last_pose_k + 1,
+            lat_err_ms=self.lat_err, duplicates=self.duplicates, superseded=self.inbox.superseded,
+            rejoined=self.rejoined, first_frame=self.first_frame))
 
     # ------------------------------------------------------------ data plane
     def emit(self, outputs):
@@ -118,55 +195,99 @@ class Agent:
                 self.err_pub.put(payload)
                 self.published_msgs += 1
                 self.published_bytes += len(payload)
+                self.sent_errors.append(payload)
             else:
                 _, k, v, w, pose, xi = out
-                self.cmd_pub.put(wire.encode_cmd(self.run, k, self.id, v, w, pose, xi, ts))
+                payload = wire.encode_cmd(self.run, k, self.id, v, w, pose, xi, ts)
+                self.cmd_pub.put(payload)
+                self.sent_cmd = (k, payload)
 
-    def on_pose(self, payload):
-        if self.brain is None:
-            self.reject("no run")
+    def resend(self, k):
+        """Lockstep: the tracker re-sent the pose of frame k, which this robot has done: answer again."""
+        self.duplicates += 1
+        for payload in self.sent_errors:
+            self.err_pub.put(payload)
+        if self.sent_cmd is not None and self.sent_cmd[0] == k:
+            self.cmd_pub.put(self.sent_cmd[1])
+
+    def on_pose(self, value):
+        b = self.brain
+        run, k, p, ok, _ts = value
+        if b is None or run != self.run:
+            self.reject("no run" if b is None else "other run")
             return
-        try:
-            k, p, ok, _ts = wire.decode_pose(payload, self.run, self.id)
-        except wire.Reject as r:
-            self.reject(str(r))
-            return
-        outputs, why = self.brain.on_pose(k, p, ok)
+        if not b.realtime:
+            if k != b.next_k:
+                if k == b.next_k - 1 and b.pending is None:
+                    self.resend(k)
+                else:
+                    self.reject("stale")
+                return
+        else:
+            now = time.monotonic()
+            if self.clock is None:
+                if b.last_pose_k < 0:
+                    self.clock = (k, now)
+            elif k > self.clock[0] + (now - self.clock[1]) / b.sc.dt + REALTIME_AHEAD:
+                self.reject("ahead of the clock")
+                return
+        if self.first_frame is None:
+            self.first_frame = k
+            if self.rejoined:                 # joining late: the compensator starts from the reference speed now
+                b.zeta = controller.initial_zeta(b.sc.reference.at_robot(k * b.sc.dt, b.i)[1])
+        self.t_activity = time.monotonic()
+        outputs, why = b.on_pose(k, p, ok)
         if why:
             self.reject(why)
         self.emit(outputs)
 
-    def on_error(self, j, payload):
-        if self.brain is None:
+    def on_error(self, j, value):
+        b = self.brain
+        run, (k, xi, ts), size = value
+        if b is None or run != self.run:
             return
-        try:
-            k, xi, ts = wire.decode_error(payload, self.run, j + 1)
-        except wire.Reject as r:
-            self.reject(str(r))
+        if k <= b.used[j] or k in b.buf[j]:
+            self.duplicates += 1                # a re-sent one (lockstep), or a repeat
+            return
+        # the newest frame this robot can use: lockstep the one it works on; realtime its newest pose,
+        # plus a little jitter
+        if not b.realtime:
+            limit = b.next_k
+        else:
+            limit = b.last_pose_k
+            if self.clock is not None:
+                limit = max(limit, self.clock[0] + int((time.monotonic() - self.clock[1]) / b.sc.dt))
+            limit += 2
+        if k > limit:
+            self.reject("future")
             return
         if len(self.lat_err) < LATENCY_SAMPLES_MAX:
             self.lat_err.append(1000.0 * (time.time() - ts))
-        outputs, why = self.brain.on_error(j, k, xi, len(payload))
+        outputs, why = b.on_error(j, k, xi, size)
         if why:
             self.reject(why)
         self.emit(outputs)
 
     def loop(self):
         self.inbox.on_signals()
+        self.rejoin()
         get = self.inbox.get
         while True:
             ev = get(1.0)
             if ev is None:
                 continue
-            tag, _key, payload = ev
-            if tag == "pose":
-                self.on_pose(payload)
-            elif type(tag) is int:
-                self.on_error(tag, payload)
-            elif tag == "run":
-                self.on_run(payload)
-            elif tag == "signal":
-                return 0
+            tag, _key, value = ev
+            try:
+                if tag == "pose":
+                    self.on_pose(value)
+                elif type(tag) is int:
+                    self.on_error(tag, value)
+                elif tag == "run":
+                    self.on_run(value)
+                elif tag == "signal":
+                    return 0
+            except Exception as exc:           # never out of a handler: counted, the loop goes on
+                self.reject(f"handler {type(exc).__name__}")
 
     def close(self):
         self.teardown()

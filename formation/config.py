@@ -72,6 +72,8 @@ SCHEMA = {
 }
 TABLES = set(SCHEMA) | {"initial", "perturbation"}
 MAX_ROBOTS = 100_000
+#: m (or m and rad): the largest offset, pose coordinate or perturbation a config may give
+MAX_POSITION = 1.0e4
 #: frames x robots of one run; the per-frame record holds ~20 float64 per robot and frame (8 GB here).
 MAX_FRAME_ROBOTS = 50_000_000
 
@@ -141,6 +143,8 @@ def _pose3(where, x):
     for n, v in enumerate(x):
         if not _is_number(v) or not math.isfinite(v):
             raise ConfigError(f"{where}[{n}]: expected a finite number, got {v!r}")
+        if abs(v) > MAX_POSITION:
+            raise ConfigError(f"{where}[{n}]: {v!r} is beyond {MAX_POSITION:g} (m or rad)")
         out.append(float(v))
     return out
 
@@ -262,6 +266,10 @@ def resolve(raw: dict, extra_tables=()) -> dict:
     if frames * m > MAX_FRAME_ROBOTS:
         raise ConfigError(f"experiment.duration: {frames} frames x {m} robots is more than the "
                           f"{MAX_FRAME_ROBOTS:,} robot-frames one run records")
+    for p in cfg["perturbation"]:
+        if p["t"] > frames * dt:
+            raise ConfigError(f"perturbation.t: {p['t']!r} s (robot {p['robot']}) is after the run ends "
+                              f"({frames * dt:g} s = experiment.duration)")
     return cfg
 
 

@@ -18,8 +18,14 @@ import threading
 
 import zenoh
 
+from . import wire
+
 _log_once = threading.Lock()
 _log_done = False
+
+
+RETRY_INIT_MS = 100
+RETRY_MAX_MS = 400
 
 
 def config(mode="peer", connect=(), listen=()) -> zenoh.Config:
@@ -32,6 +38,10 @@ def config(mode="peer", connect=(), listen=()) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if mode == "client":
         conf.insert_json5("connect/timeout_ms", "-1")
+        # reconnect fast when the router comes back (the defaults back off to 4 s): try every
+        # RETRY_INIT_MS, growing to at most RETRY_MAX_MS; measured in README "Reliability"
+        conf.insert_json5("connect/retry", json.dumps({"period_init_ms": RETRY_INIT_MS, "period_max_ms": RETRY_MAX_MS,
+                                                        "period_increase_factor": 1.5}))
     return conf
 
 
@@ -45,34 +55,160 @@ def open_session(connect=(), listen=(), mode="client") -> zenoh.Session:
     return zenoh.open(config(mode, connect, listen))
 
 
+#: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
+FIFO_BOUND = 4096
+
+
 class Inbox:
-    """One FIFO of events for the main loop; callbacks only enqueue."""
+    """The main loop's events; callbacks only filter and enqueue, with every queue bounded.
+
+    Each subscription is one of two kinds:
+
+    * FIFO (control plane, errors, the record): at most ``bound`` events queued; beyond that a
+      message is dropped and counted as ``"overflow"``;
+    * latest (poses, commands: state): one slot per key holding the newest message by frame;
+      a newer frame supersedes the queued one (counted in :attr:`superseded`), an older or equal
+      one is dropped as ``"stale"`` while a newer is queued.
+
+    Payloads over the subscription's ``cap`` (bytes) are dropped unread (``"oversized"``). With a
+    ``decode(key, bytes)`` the callback validates the message (raising :class:`wire.Reject`, counted
+    by its reason), so junk never reaches a queue and a flood on one key cannot delay another's.
+    Counts from the callbacks accumulate in :attr:`dropped` (see :meth:`take_dropped`).
+    """
 
     def __init__(self):
         self.q = queue.SimpleQueue()
+        self.dropped = {}
+        self.superseded = 0
+        self._lock = threading.Lock()
 
-    def put(self, event):
-        self.q.put(event)
+    def count(self, why):
+        with self._lock:
+            self.dropped[why] = self.dropped.get(why, 0) + 1
+
+    def take_dropped(self) -> dict:
+        """Reasons and counts of what the callbacks dropped since the last call (then reset)."""
+        with self._lock:
+            out, self.dropped = self.dropped, {}
+        return out
 
     def get(self, timeout=None):
-        """Next event, or None after ``timeout`` seconds."""
+        """Next event ``(tag, key, value)``, or None after ``timeout`` seconds."""
         try:
-            return self.q.get(timeout=timeout) if timeout is None or timeout > 0 else self.q.get_nowait()
+            ev = self.q.get(timeout=timeout) if timeout is None or timeout > 0 else self.q.get_nowait()
         except queue.Empty:
             return None
+        if len(ev) == 4:                      # (tag, key, None, take): the value is taken from its queue
+            return ev[0], ev[1], ev[3]()
+        return ev
 
-    def subscribe(self, session, key, tag):
-        """Subscriber whose samples arrive as ``(tag, key, bytes)``."""
+    def subscribe(self, session, key, tag, cap=wire.MAX_PAYLOAD, decode=None, latest=False, bound=FIFO_BOUND):
+        """Subscriber whose samples arrive as ``(tag, key, value)``.
+
+        ``value`` is the payload bytes, or ``decode(key, bytes)`` when given. ``latest``: decode
+        returns ``(frame, value)`` and only the newest frame per key waits in the queue.
+        """
         put = self.q.put
-        return session.declare_subscriber(
-            key, lambda s: put((tag, str(s.key_expr), s.payload.to_bytes())))
+        count = self.count
+        reject = wire.Reject
+        if latest:
+            return session.declare_subscriber(key, self._latest(tag, cap, decode))
+        n = [0]
+        lock = threading.Lock()
 
-    def watch_liveliness(self, session, key, tag):
-        """Liveliness subscriber (with history): events ``(tag, key, True/False)``."""
+        def take_one(value):
+            def take():
+                with lock:
+                    n[0] -= 1
+                return value
+            return take
+
+        def on_sample(s):
+            p = s.payload
+            if len(p) > cap:
+                count("oversized")
+                return
+            k = str(s.key_expr)
+            value = p.to_bytes()
+            if decode is not None:
+                try:
+                    value = decode(k, value)
+                except reject as r:
+                    count(str(r))
+                    return
+            with lock:
+                if n[0] >= bound:
+                    full = True
+                else:
+                    full = False
+                    n[0] += 1
+            if full:
+                count("overflow")
+            else:
+                put((tag, k, None, take_one(value)))
+        return session.declare_subscriber(key, on_sample)
+
+    def _latest(self, tag, cap, decode):
+        put = self.q.put
+        count = self.count
+        reject = wire.Reject
+        slots = {}
+        lock = threading.Lock()
+        inbox = self
+
+        def on_sample(s):
+            p = s.payload
+            if len(p) > cap:
+                count("oversized")
+                return
+            k = str(s.key_expr)
+            try:
+                frame, value = decode(k, p.to_bytes())
+            except reject as r:
+                count(str(r))
+                return
+            with lock:
+                cur = slots.get(k)
+                if cur is None:
+                    slots[k] = (frame, value)
+                elif frame > cur[0]:
+                    slots[k] = (frame, value)
+                    inbox.superseded += 1
+                    return
+            if cur is None:
+                put((tag, k, None, lambda: _take(k)))
+            else:
+                count("stale")
+
+        def _take(k):
+            with lock:
+                return slots.pop(k)[1]
+        return on_sample
+
+    def watch_liveliness(self, session, key, tag, bound=FIFO_BOUND):
+        """Liveliness subscriber (with history): events ``(tag, key, True/False)``, at most ``bound`` queued."""
         put = self.q.put
         alive = zenoh.SampleKind.PUT
-        return session.liveliness().declare_subscriber(
-            key, lambda s: put((tag, str(s.key_expr), s.kind == alive)), history=True)
+        n = [0]
+        lock = threading.Lock()
+
+        def take_one(value):
+            def take():
+                with lock:
+                    n[0] -= 1
+                return value
+            return take
+
+        def on_sample(s):
+            with lock:
+                full = n[0] >= bound
+                if not full:
+                    n[0] += 1
+            if full:
+                self.count("overflow")
+            else:
+                put((tag, str(s.key_expr), None, take_one(s.kind == alive)))
+        return session.liveliness().declare_subscriber(key, on_sample, history=True)
 
     def on_signals(self):
         """SIGINT/SIGTERM become ``("signal", name, None)`` events."""

@@ -25,6 +25,12 @@ import math
 import msgpack
 
 MAX_PAYLOAD = 1 << 20          # bytes; larger payloads are rejected unread
+DATA_MAX = 1024                # bytes; a pose, error or command message is ~100 bytes
+STATS_MAX = 8 << 20            # bytes; counters and up to SAMPLES_MAX latency samples (~9 bytes each)
+SAMPLES_MAX = 200_000          # latency samples one process reports per run
+ID_MAX = 100_000               # robot ids are 1..ID_MAX (config.MAX_ROBOTS)
+RUN_ID_MAX = 64                # characters of a run id
+TEXT_MAX = 4096                # characters of a reason or host name
 _packer = msgpack.Packer(use_bin_type=True)
 
 
@@ -116,9 +122,9 @@ def error_size(run, k) -> int:
 
 
 # ---------------------------------------------------------------- decode
-def unpack(payload) -> dict:
+def unpack(payload, limit=MAX_PAYLOAD) -> dict:
     """msgpack map from bytes, or Reject."""
-    if len(payload) > MAX_PAYLOAD:
+    if len(payload) > limit:
         raise Reject("oversized")
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
@@ -155,21 +161,24 @@ def _floats(obj, key, n):
     return v
 
 
-def _header(obj, run, robot):
+def _header(obj, run, robot, frames=None):
+    """The frame k of a data message for ``run`` (and ``robot``), with ``0 <= k < frames``."""
     if obj.get("r") != run:
         raise Reject("other run")
     k = _int(obj, "k")
     if k < 0:
         raise Reject("bad k")
+    if frames is not None and k >= frames:
+        raise Reject("beyond the run")
     if robot is not None and obj.get("i") != robot:
         raise Reject("wrong robot")
     return k
 
 
-def decode_pose(payload, run, robot):
-    """-> ``(k, [x, y, theta], ok, ts)``."""
-    obj = unpack(payload)
-    k = _header(obj, run, robot)
+def decode_pose(payload, run, robot, frames=None):
+    """-> ``(k, [x, y, theta], ok, ts)``; ``frames`` bounds k when given."""
+    obj = unpack(payload, DATA_MAX)
+    k = _header(obj, run, robot, frames)
     p = _floats(obj, "p", 3)
     ok = obj.get("ok")
     if type(ok) is not bool:
@@ -177,22 +186,22 @@ def decode_pose(payload, run, robot):
     return k, p, ok, _float(obj, "ts")
 
 
-def decode_error(payload, run, robot):
+def decode_error(payload, run, robot, frames=None):
     """-> ``(k, [ex, ey, ex', ey'], ts)``."""
-    obj = unpack(payload)
-    k = _header(obj, run, robot)
+    obj = unpack(payload, DATA_MAX)
+    k = _header(obj, run, robot, frames)
     return k, _floats(obj, "x", 4), _float(obj, "ts")
 
 
-def decode_cmd(payload, run, robot):
+def decode_cmd(payload, run, robot, frames=None):
     """-> ``(k, v, omega, pose3, xi4, ts)``."""
-    obj = unpack(payload)
-    k = _header(obj, run, robot)
+    obj = unpack(payload, DATA_MAX)
+    k = _header(obj, run, robot, frames)
     return (k, _float(obj, "v"), _float(obj, "w"), _floats(obj, "p", 3), _floats(obj, "x", 4),
             _float(obj, "ts"))
 
 
-def decode_cmd_on(key, payload, run, m):
+def decode_cmd_on(key, payload, run, m, frames=None):
     """A command received on ``robot/<i>/cmd`` by a wildcard subscriber, for m robots.
 
     -> ``(i - 1, k, v, omega, pose3, xi4, ts)``; Reject when the key's robot does not exist.
@@ -200,13 +209,18 @@ def decode_cmd_on(key, payload, run, m):
     robot = robot_of_key(key)
     if not 1 <= robot <= m:
         raise Reject("wrong robot")
-    return (robot - 1, *decode_cmd(payload, run, robot))
+    return (robot - 1, *decode_cmd(payload, run, robot, frames))
 
 
-def decode_truth(payload, run, m):
+def truth_max(m) -> int:
+    """Largest valid truth payload (bytes) for m robots: 6m float64 (9 bytes each), m bools, header."""
+    return 256 + 60 * m
+
+
+def decode_truth(payload, run, m, frames=None):
     """-> ``(k, q (3m list), z (3m list), ok (m list), ts)``."""
-    obj = unpack(payload)
-    k = _header(obj, run, None)
+    obj = unpack(payload, truth_max(m))
+    k = _header(obj, run, None, frames)
     q = _floats(obj, "q", 3 * m)
     z = _floats(obj, "z", 3 * m)
     ok = obj.get("ok")
@@ -215,9 +229,265 @@ def decode_truth(payload, run, m):
     return k, q, z, ok, _float(obj, "ts")
 
 
-def decode_control(payload) -> dict:
-    """Control-plane message (run, perturb, stats): a map with a string ``r``."""
-    obj = unpack(payload)
-    if not isinstance(obj.get("r"), str):
+# ---------------------------------------------------------------- control plane
+#
+# Every control message is a msgpack map with the run id ``r`` and an ``op``:
+#
+#   run      supervisor -> all      prepare {cfg} | start | end | abort {why}
+#   perturb  supervisor -> tracker  perturb {seq, list}
+#   stats    participant -> sup.    ready | error {why} (answers to prepare, with role/id/pid/host),
+#                                   stats {agent counters}, done {tracker result},
+#                                   perturb-ack {n, seq} | perturb-error {why, seq}
+#   config   queryable reply        {r, cfg} ("" and None when no run is in progress)
+#
+# Decoders check every field they return (type, range, length) and raise Reject otherwise;
+# fields a decoder does not know are left out of what it returns (add new ones to the schema).
+
+RUN_OPS = ("prepare", "start", "end", "abort")
+ROLES = ("agent", "tracker")
+
+
+class RunMsg(tuple):
+    """``(op, run, cfg, why)`` of a message on ``run``; ``cfg`` only for prepare, ``why`` for abort."""
+    __slots__ = ()
+
+    op = property(lambda self: self[0])
+    run = property(lambda self: self[1])
+    cfg = property(lambda self: self[2])
+    why = property(lambda self: self[3])
+
+
+def _run_id(obj):
+    r = obj.get("r")
+    if type(r) is not str or len(r) > RUN_ID_MAX:
         raise Reject("bad r")
-    return obj
+    return r
+
+
+def _text(obj, key, optional=True):
+    v = obj.get(key)
+    if v is None and optional:
+        return None
+    if type(v) is not str:
+        raise Reject(f"bad {key}")
+    return v[:TEXT_MAX]
+
+
+def encode_prepare(run, cfg):
+    return _packer.pack({"r": run, "op": "prepare", "cfg": cfg})
+
+
+def encode_start(run):
+    return _packer.pack({"r": run, "op": "start"})
+
+
+def encode_end(run):
+    return _packer.pack({"r": run, "op": "end"})
+
+
+def encode_abort(run, why):
+    return _packer.pack({"r": run, "op": "abort", "why": str(why)[:TEXT_MAX]})
+
+
+def decode_run(payload) -> RunMsg:
+    """A message on ``run`` -> :class:`RunMsg`; the config of a prepare is validated by the receiver."""
+    obj = unpack(payload)
+    run = _run_id(obj)
+    op = obj.get("op")
+    if op not in RUN_OPS:
+        raise Reject("bad op")
+    cfg = obj.get("cfg") if op == "prepare" else None
+    if op == "prepare" and type(cfg) is not dict:
+        raise Reject("bad cfg")
+    return RunMsg((op, run, cfg, _text(obj, "why") if op == "abort" else None))
+
+
+def encode_perturb(run, seq, items):
+    """Perturbations ``[{t, robot, offset|pose}]`` for the tracker; ``seq`` names the message in the ack."""
+    return _packer.pack({"r": run, "op": "perturb", "seq": seq, "list": list(items)})
+
+
+def decode_perturb(payload):
+    """-> ``(run, seq, items)``; the items are validated against the run by the tracker."""
+    obj = unpack(payload)
+    run = _run_id(obj)
+    if obj.get("op") != "perturb":
+        raise Reject("bad op")
+    seq = obj.get("seq")
+    if type(seq) is not str or len(seq) > RUN_ID_MAX:
+        raise Reject("bad seq")
+    items = obj.get("list")
+    if items is None:
+        items = []
+    if type(items) is not list or len(items) > 10_000 or any(type(p) is not dict for p in items):
+        raise Reject("bad list")
+    return run, seq, items
+
+
+def encode_config_reply(run, cfg):
+    return _packer.pack({"r": run or "", "cfg": cfg})
+
+
+def decode_config_reply(payload):
+    """-> ``(run, cfg)`` of the run in progress, or ``None`` when there is none."""
+    obj = unpack(payload)
+    run = _run_id(obj)
+    cfg = obj.get("cfg")
+    if not run or cfg is None:
+        return None
+    if type(cfg) is not dict:
+        raise Reject("bad cfg")
+    return run, cfg
+
+
+# stats messages: per op, field -> kind (checked by _check). Kinds:
+#   int0 (integer >= 0), int0? (or None), float (finite), float? (or None), text, text?, floats (list of
+#   finite numbers, at most SAMPLES_MAX), counts ({str: int >= 0}), links ([[j, msgs, bytes], ...]),
+#   applied ([{frame, t, robot, pose}]), intlist ([int >= 0, ...])
+_IDENTITY = {"pid": "int0", "host": "text"}
+STATS_SCHEMA = {
+    "ready": {**_IDENTITY},
+    "error": {**_IDENTITY, "why": "text"},
+    "stats": {**_IDENTITY, "published_msgs": "int0", "published_bytes": "int0", "links": "links",
+              "lost": "int0", "rejected": "counts", "frames": "int0", "lat_err_ms": "floats",
+              "duplicates": "int0", "superseded": "int0", "rejoined": "bool", "first_frame": "int0?"},
+    "done": {**_IDENTITY, "error": "text?", "frames_done": "int0?", "lat_cmd_ms": "floats",
+             "loop_wall_s": "float?", "late_frames": "int0", "missing_cmds": "int0", "watchdog_stops": "int0",
+             "missing_robots": "intlist", "perturbations_applied": "applied", "rejected": "counts",
+             "resent_frames": "int0", "duplicates": "int0", "superseded": "int0"},
+    "perturb-ack": {**_IDENTITY, "n": "int0", "seq": "text?"},
+    "perturb-error": {**_IDENTITY, "why": "text", "seq": "text?"},
+}
+REQUIRED = {"ready": ("pid", "host"), "error": ("why",), "stats": (), "done": (), "perturb-ack": ("n",),
+            "perturb-error": ("why",)}
+
+
+def _num_ok(x):
+    return (type(x) is float or type(x) is int) and math.isfinite(x)
+
+
+def _check(kind, v):
+    """The value v of a stats field of this kind, or raise Reject (caller names the field)."""
+    if kind.endswith("?"):
+        if v is None:
+            return None
+        kind = kind[:-1]
+    if kind == "int0":
+        if type(v) is int and v >= 0:
+            return v
+    elif kind == "float":
+        if _num_ok(v):
+            return float(v)
+    elif kind == "bool":
+        if type(v) is bool:
+            return v
+    elif kind == "text":
+        if type(v) is str:
+            return v[:TEXT_MAX]
+    elif kind == "floats":
+        if type(v) is list and len(v) <= SAMPLES_MAX and all(_num_ok(x) for x in v):
+            return v
+    elif kind == "intlist":
+        if type(v) is list and len(v) <= ID_MAX and all(type(x) is int and x >= 0 for x in v):
+            return v
+    elif kind == "counts":
+        if type(v) is dict and len(v) <= 1000 and all(type(a) is str and len(a) <= 200 and type(n) is int
+                                                      and n >= 0 for a, n in v.items()):
+            return v
+    elif kind == "links":
+        if type(v) is list and len(v) <= ID_MAX and all(
+                type(x) is list and len(x) == 3 and all(type(n) is int and n >= 0 for n in x) for x in v):
+            return v
+    elif kind == "applied":
+        if type(v) is list and len(v) <= 10_000 and all(
+                type(a) is dict and type(a.get("frame")) is int and _num_ok(a.get("t"))
+                and type(a.get("robot")) is int and type(a.get("pose")) is list and len(a["pose"]) == 3
+                and all(_num_ok(x) for x in a["pose"]) for a in v):
+            return v
+    raise Reject("bad")
+
+
+def identity_fields(ident):
+    """The role/id/pid/host part of a stats message from :func:`formation.node.identity`."""
+    return {"role": ident["role"], "id": ident["id"], "pid": ident["pid"], "host": str(ident["host"])}
+
+
+def encode_stats(run, op, ident, **fields):
+    """A message on ``stats/<role>/<id>``: ``op`` one of :data:`STATS_SCHEMA`, fields as listed there."""
+    if op not in STATS_SCHEMA:
+        raise ValueError(f"unknown stats op {op!r}")
+    schema = STATS_SCHEMA[op]
+    unknown = [f for f in fields if f not in schema]
+    if unknown:
+        raise ValueError(f"stats {op}: unknown field(s) {unknown} (add them to wire.STATS_SCHEMA)")
+    return _packer.pack({"r": run, "op": op, **identity_fields(ident), **fields})
+
+
+def decode_stats(payload, key=None) -> dict:
+    """A message on ``stats/<role>/<id>`` -> dict with ``r``, ``op``, ``role``, ``id`` and the op's fields.
+
+    The role and id must be a participant's (agent 1..ID_MAX, tracker 0) and, when ``key`` is
+    given, the ones in the key. Every field present is checked against :data:`STATS_SCHEMA`.
+    """
+    obj = unpack(payload, STATS_MAX)
+    run = _run_id(obj)
+    op = obj.get("op")
+    if op not in STATS_SCHEMA:
+        raise Reject("bad op")
+    role, ident = obj.get("role"), obj.get("id")
+    if role not in ROLES:
+        raise Reject("bad role")
+    if type(ident) is not int or not ((role == "tracker" and ident == 0) or (role == "agent" and 1 <= ident <= ID_MAX)):
+        raise Reject("bad id")
+    if key is not None and not key.endswith(f"/stats/{role}/{ident}"):
+        raise Reject("wrong sender")
+    out = {"r": run, "op": op, "role": role, "id": ident}
+    for field, kind in STATS_SCHEMA[op].items():
+        if field in obj:
+            try:
+                out[field] = _check(kind, obj[field])
+            except Reject:
+                raise Reject(f"bad {field}") from None
+    for field in REQUIRED[op]:
+        if field not in out:
+            raise Reject(f"bad {field}")
+    return out
+
+
+def participant_of_key(key: str):
+    """``(role, id)`` of a liveliness key ``.../alive/<role>/<id>``, or None when it names no participant."""
+    parts = key.rsplit("/", 2)
+    if len(parts) != 3 or parts[0].rsplit("/", 1)[-1] != "alive":
+        return None
+    role, ident = parts[1], parts[2]
+    if role == "supervisor":
+        return (role, ident) if 0 < len(ident) <= RUN_ID_MAX and ident.isascii() else None
+    if role not in ROLES or not (ident.isascii() and ident.isdigit() and len(ident) <= 6):
+        return None
+    n = int(ident)
+    if (role == "tracker" and n != 0) or (role == "agent" and not 1 <= n <= ID_MAX):
+        return None
+    return role, n
+
+
+def truth_history_key(fleet):
+    """Tracker queryable: the truth messages of the current (or last) run, by frame."""
+    return f"formation/{fleet}/truth/history"
+
+
+HISTORY_MAX_FRAMES = 10_000    # frames one history request may ask for
+
+
+def encode_history_request(run, first, last):
+    """Ask the tracker for the truth of frames ``first..last`` (inclusive) of a run."""
+    return _packer.pack({"r": run, "from": int(first), "to": int(last)})
+
+
+def decode_history_request(payload):
+    """-> ``(run, first, last)`` with ``0 <= first <= last < first + HISTORY_MAX_FRAMES``."""
+    obj = unpack(payload, 1024)
+    run = _run_id(obj)
+    first, last = _int(obj, "from"), _int(obj, "to")
+    if not 0 <= first <= last < first + HISTORY_MAX_FRAMES:
+        raise Reject("bad range")
+    return run, first, last

@@ -25,11 +25,11 @@ def current_run(session, fleet):
         if reply.ok is None:
             continue
         try:
-            msg = wire.unpack(reply.ok.payload.to_bytes())
+            found = wire.decode_config_reply(reply.ok.payload.to_bytes())
         except wire.Reject:
             continue
-        if msg.get("r") and isinstance(msg.get("cfg"), dict):
-            return msg["r"], msg["cfg"]
+        if found is not None:
+            return found
     return None
 
 
@@ -45,9 +45,10 @@ def main(args):
             print(f"formation perturb: error: no run in progress on fleet {args.fleet!r}", file=sys.stderr)
             return 1
         run, _cfg = found
-        sub = inbox.subscribe(session, wire.stats_key(args.fleet, "tracker", 0), "stats")
+        sub = inbox.subscribe(session, wire.stats_key(args.fleet, "tracker", 0), "stats", cap=wire.STATS_MAX,
+                              decode=lambda k, b: wire.decode_stats(b, k))
         seq = uuid.uuid4().hex[:6]
-        payload = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": [item]})
+        payload = wire.encode_perturb(run, seq, [item])
         t_end = time.monotonic() + ACK_TIMEOUT
         t_send = 0.0
         while time.monotonic() < t_end:
@@ -57,11 +58,8 @@ def main(args):
             ev = inbox.get(0.1)
             if ev is None:
                 continue
-            try:
-                msg = wire.decode_control(ev[2])
-            except wire.Reject:
-                continue
-            if msg.get("seq") != seq:
+            msg = ev[2]
+            if msg["op"] not in ("perturb-ack", "perturb-error") or msg.get("seq") != seq:
                 continue
             if msg.get("op") == "perturb-ack":
                 print(f"formation perturb: run {run}: robot {args.robot} {'moved by' if args.offset else 'put at'} "

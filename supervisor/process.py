@@ -9,6 +9,15 @@ resolved config travels in the message) until all are ready; hand the tracker
 the perturbations; start; record; end; collect every agent's counters; write
 ``summary.json``, the record and the figures. The participants stay up for the
 next run.
+
+Reliability: one supervisor per fleet (it holds the liveliness token
+``alive/supervisor/<start>``; a second one exits naming the run in progress, and
+the token goes with the process, so a killed supervisor leaves no lock behind).
+Every message is validated on Zenoh's thread before it is queued (bounded). A
+participant lost during a lockstep run fails it only when it has not come back
+within :data:`LOST_GRACE` s (a router restart); lost and rejoined participants are
+listed in ``events``. Truth frames the record misses at the end (realtime outage)
+are collected from the tracker's ``truth/history`` before the outputs are written.
 """
 from __future__ import annotations
 
@@ -19,6 +28,7 @@ import uuid
 
 from formation import node, results, scenario, topology, wire
 
+from . import health
 from .recorder import Recorder, percentiles
 
 WAIT_ALIVE = float(os.environ.get("FORMATION_WAIT_ALIVE", "60"))   # s for participants to show up
@@ -26,6 +36,14 @@ PREPARE_TIMEOUT = 20.0       # s for every participant to acknowledge a run
 IDLE_TIMEOUT = 20.0          # s without progress before a lockstep run is declared dead
 RESEND = 0.5                 # s between repeats of an unacknowledged control message
 STATS_TIMEOUT = 5.0          # s to collect the agents' counters after a run
+#: s a participant may be gone during a lockstep run (a router restart) before the run fails; shorter
+#: than the tracker's lockstep timeout, so a dead agent is named here first
+LOST_GRACE = min(3.0, 0.6 * float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0")))
+CLAIM_SETTLE = 0.3           # s for a just-declared supervisor token to reach the other supervisors
+
+
+class FleetBusy(RuntimeError):
+    """Another supervisor runs this fleet."""
 
 
 class RunFailed(RuntimeError):
@@ -48,19 +66,78 @@ class Supervisor:
         self.run_pub = node.publisher(session, wire.run_key(fleet))
         self.perturb_pub = node.publisher(session, wire.perturb_key(fleet))
         root = wire.root(fleet)
-        self.subs = [self.inbox.subscribe(session, f"{root}/stats/**", "stats"),
-                     self.inbox.subscribe(session, wire.truth_key(fleet), "truth"),
-                     self.inbox.subscribe(session, f"{root}/robot/*/cmd", "cmd"),
+        self.token = None
+        self.lost_since = {}                 # participant -> perf_counter when its token went
+        self.rejoining = set()               # robots (0-based) back after a loss, until their first command
+        self.recovered_truth = 0
+        self.duplicates = 0
+        self.subs = [self.inbox.subscribe(session, f"{root}/stats/**", "stats", cap=wire.STATS_MAX,
+                                          decode=lambda k, b: wire.decode_stats(b, k)),
+                     self.inbox.subscribe(session, wire.truth_key(fleet), "truth", decode=self._decode_truth),
+                     self.inbox.subscribe(session, f"{root}/robot/*/cmd", "cmd", cap=wire.DATA_MAX,
+                                          decode=self._decode_cmd),
                      self.inbox.watch_liveliness(session, f"{root}/alive/**", "alive")]
         self.queryable = session.declare_queryable(wire.config_key(fleet), self._serve_config)
         self.t_run = None
 
     def close(self):
-        node.close_quietly(*self.subs, self.queryable, self.run_pub, self.perturb_pub)
+        node.close_quietly(*self.subs, self.queryable, self.run_pub, self.perturb_pub, self.token)
+
+    def claim(self):
+        """Become this fleet's only supervisor, or raise FleetBusy naming the run in progress."""
+        pattern = wire.alive_key(self.fleet, "supervisor", "*")
+        if self._supervisors(pattern):
+            raise FleetBusy(self._busy_message())
+        me = f"{time.time_ns():020d}{uuid.uuid4().hex[:8]}"
+        self.token = self.s.liveliness().declare_token(wire.alive_key(self.fleet, "supervisor", me))
+        time.sleep(CLAIM_SETTLE)
+        earlier = [o for o in self._supervisors(pattern) if o < me]
+        if earlier:                          # started together: the earlier one keeps the fleet
+            node.close_quietly(self.token)
+            self.token = None
+            raise FleetBusy(self._busy_message())
+
+    def _supervisors(self, pattern):
+        out = []
+        for reply in self.s.liveliness().get(pattern, timeout=1.0):
+            if reply.ok is not None:
+                who = wire.participant_of_key(str(reply.ok.key_expr))
+                if who is not None and who[0] == "supervisor":
+                    out.append(who[1])
+        return out
+
+    def _busy_message(self):
+        run = None
+        try:
+            for reply in self.s.get(wire.config_key(self.fleet), timeout=1.0):
+                if reply.ok is not None:
+                    found = wire.decode_config_reply(reply.ok.payload.to_bytes())
+                    if found:
+                        run = f"run {found[0]} ({found[1]['experiment'].get('name')!r}) in progress"
+        except Exception:
+            pass
+        return (f"fleet {self.fleet!r} already has a supervisor"
+                + (f": {run}" if run else " (between runs)") + "; one supervisor per fleet")
 
     def _serve_config(self, query):
         cur = self.current
-        query.reply(wire.config_key(self.fleet), wire.pack({"r": cur[0] if cur else "", "cfg": cur[1] if cur else None}))
+        try:
+            query.reply(wire.config_key(self.fleet), wire.encode_config_reply(*(cur if cur else ("", None))))
+        except Exception:
+            self.inbox.count("config reply failed")
+
+    # ------------------------------------------------------------ decoders (on Zenoh's threads)
+    def _decode_truth(self, _key, payload):
+        run, rec = self.run, self.recorder
+        if run is None or rec is None:
+            raise wire.Reject("no run")
+        return wire.decode_truth(payload, run, rec.sc.m, rec.sc.frames)
+
+    def _decode_cmd(self, key, payload):
+        run, rec = self.run, self.recorder
+        if run is None or rec is None:
+            raise wire.Reject("no run")
+        return wire.decode_cmd_on(key, payload, run, rec.sc.m, rec.sc.frames)
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -71,52 +148,70 @@ class Supervisor:
         ev = self.inbox.get(timeout)
         if ev is None:
             return None
-        tag, key, payload = ev
+        tag, key, value = ev
         if tag == "signal":
             raise KeyboardInterrupt
+        try:
+            self._handle(tag, key, value)
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:               # never out of a handler: counted, the run goes on
+            self.reject(f"handler {type(exc).__name__}")
+        return tag
+
+    def _event(self, text, **extra):
+        t = None if self.t_run is None else round(time.perf_counter() - self.t_run, 3)
+        n = int(self.recorder.have_truth.sum()) if self.recorder is not None else None
+        self.events.append({"wall_s": t, "event": text, "epoch_s": time.time(), "frames_recorded": n, **extra})
+
+    def _handle(self, tag, key, value):
         if tag == "alive":
-            who = tuple(key.split("/")[-2:])
-            ident = (who[0], int(who[1])) if who[1].isdigit() else who
-            t = None if self.t_run is None else round(time.perf_counter() - self.t_run, 3)
-            if payload:
+            ident = wire.participant_of_key(key)
+            if ident is None:
+                self.reject("bad liveliness key")
+                return
+            if value:
                 self.alive.add(ident)
+                if ident in self.lost_since:
+                    del self.lost_since[ident]
+                    if self.run is not None:
+                        self._event(f"{ident[0]} {ident[1]} rejoined (liveliness token back)")
+                        if ident[0] == "agent":
+                            self.rejoining.add(ident[1] - 1)
             else:
                 self.alive.discard(ident)
-                if self.run is not None:
-                    self.events.append({"wall_s": t, "event": f"{ident[0]} {ident[1]} lost (liveliness token gone)"})
-            return "alive"
+                if self.run is not None and ident[0] != "supervisor":
+                    self.lost_since[ident] = time.perf_counter()
+                    self._event(f"{ident[0]} {ident[1]} lost (liveliness token gone)")
+            return
         if self.run is None:
-            return tag
-        if tag == "stats":
-            try:
-                msg = wire.decode_control(payload)
-            except wire.Reject as r:
-                self.reject(str(r))
-                return tag
-            if msg["r"] != self.run:
-                return tag
-            who = (msg.get("role"), msg.get("id"))
-            msg["_t"] = time.perf_counter()
-            self.replies.setdefault(who, {})[msg.get("op")] = msg
-        elif tag == "truth":
-            try:
-                k, q, z, ok, _ts = wire.decode_truth(payload, self.run, self.recorder.sc.m)
-            except wire.Reject as r:
-                self.reject(str(r))
-                return tag
-            why = self.recorder.on_truth(k, q, z, ok)
-            if why:
-                self.reject(why)
-        elif tag == "cmd":
-            try:
-                i, k, v, w, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
-            except wire.Reject as r:
-                self.reject(str(r))
-                return tag
+            return
+        if tag == "cmd":
+            i, k, v, w, p, x, _ts = value
             why = self.recorder.on_cmd(i, k, v, w, p, x)
             if why:
-                self.reject(why)
-        return tag
+                if why == "duplicate":
+                    self.duplicates += 1
+                else:
+                    self.reject(why)
+            elif self.rejoining and i in self.rejoining:
+                self.rejoining.discard(i)
+                self._event(f"robot {i + 1} commands resumed at frame {k}", frame=k)
+        elif tag == "truth":
+            k, q, z, ok, _ts = value
+            why = self.recorder.on_truth(k, q, z, ok)
+            if why:
+                if why == "duplicate":
+                    self.duplicates += 1
+                else:
+                    self.reject(why)
+        elif tag == "stats":
+            msg = value
+            if msg["r"] != self.run:
+                return
+            who = (msg["role"], msg["id"])
+            msg["_t"] = time.perf_counter()
+            self.replies.setdefault(who, {})[msg["op"]] = msg
 
     def _wait(self, done, timeout, what, resend=None):
         """Pump events until ``done()`` or timeout (RunFailed naming ``what()``)."""
@@ -161,13 +256,13 @@ class Supervisor:
     # ------------------------------------------------------------ one run
     def _handshake(self, run, cfg, needed):
         """Prepare (until every participant is ready), then hand the tracker the perturbations."""
-        prepare = wire.pack({"r": run, "op": "prepare", "cfg": cfg})
+        prepare = wire.encode_prepare(run, cfg)
         self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
                    PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready")),
                    resend=lambda: self.run_pub.put(prepare))
         self._check_errors(needed)
         seq = uuid.uuid4().hex[:6]          # the tracker answers each perturb message by its seq
-        perturb = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": cfg["perturbation"]})
+        perturb = wire.encode_perturb(run, seq, cfg["perturbation"])
         self._wait(lambda: self._perturb_answer(seq) is not None, PREPARE_TIMEOUT,
                    lambda: "the tracker to take the perturbations", resend=lambda: self.perturb_pub.put(perturb))
         answer = self._perturb_answer(seq)
@@ -192,8 +287,11 @@ class Supervisor:
         self._wait(lambda: all(w in self.alive for w in needed), wait_alive, absent)
 
         run = uuid.uuid4().hex[:8]
-        self.run, self.current, self.replies, self.rejected, self.events = run, (run, cfg), {}, {}, []
+        self.replies, self.rejected, self.events = {}, {}, []
+        self.lost_since, self.rejoining, self.recovered_truth, self.duplicates = {}, set(), 0, 0
         self.recorder = Recorder(sc)
+        self.inbox.take_dropped()
+        self.run, self.current = run, (run, cfg)
         t_wall = time.perf_counter()
         error = None
         tracker_done = {}
@@ -202,21 +300,26 @@ class Supervisor:
             self._handshake(run, cfg, needed)
             time.sleep(0.05)                 # let subscriptions settle everywhere before frame 0
             self.t_run = time.perf_counter()
-            self.run_pub.put(wire.pack({"r": run, "op": "start"}))
+            self.run_pub.put(wire.encode_start(run))
             tracker_done = self._record(sc, needed, realtime)
             if tracker_done.get("error"):
                 error = tracker_done["error"]
         except RunFailed as exc:
             error = str(exc)
-            self.run_pub.put(wire.pack({"r": run, "op": "abort", "why": error}))
+            self.run_pub.put(wire.encode_abort(run, error))
         except KeyboardInterrupt:
             interrupted = True
             error = "interrupted: the supervisor was stopped by a signal"
-            self.run_pub.put(wire.pack({"r": run, "op": "abort", "why": error}))
+            self.run_pub.put(wire.encode_abort(run, error))
         wall = time.perf_counter() - self.t_run if self.t_run else None
+        if not interrupted:
+            try:
+                self.collect_truth(run)
+            except Exception as exc:
+                self.events.append({"wall_s": None, "event": f"collecting missed truth failed: {exc!r}"})
 
         # end of run: collect every agent's counters (what is there within the timeout)
-        self.run_pub.put(wire.pack({"r": run, "op": "end"}))
+        self.run_pub.put(wire.encode_end(run))
         agents = [w for w in needed if w[0] == "agent"]
         try:
             self._wait(lambda: not self._missing([a for a in agents if a in self.alive], "stats"),
@@ -224,7 +327,14 @@ class Supervisor:
                        lambda: "counters from " + self._names(self._missing(agents, "stats")))
         except (RunFailed, KeyboardInterrupt) as exc:
             self.events.append({"wall_s": None, "event": str(exc) or "interrupted"})
-        summary = self._summary(sc, needed, tracker_done, error, wall, time.perf_counter() - t_wall)
+        try:
+            summary = self._summary(sc, needed, tracker_done, error, wall, time.perf_counter() - t_wall)
+        except Exception as exc:             # a bug in the reporting must not cost the record
+            summary = {"error": error or f"summary failed: {exc!r}", "summary_error": repr(exc), "run_id": run,
+                       "complete": False, "degraded": [f"the summary could not be made: {exc!r}"],
+                       "P_ind": None, "P_form": None, "P_total": None, "frames": sc.frames, "robots": sc.m,
+                       "mode": cfg["experiment"]["mode"], "events": self.events, "rejected_messages": None,
+                       "config": cfg}
         results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
         self.run, self.current, self.recorder, self.t_run = None, None, None, None
         if interrupted:
@@ -249,7 +359,10 @@ class Supervisor:
                 raise RunFailed("the tracker did not finish the realtime run in time")
             lost = [w for w in needed if w not in self.alive]
             if lost and not realtime:
-                raise RunFailed(f"{self._names(lost)} lost during a lockstep run (liveliness token gone)")
+                gone = [w for w in lost if now - self.lost_since.get(w, now) > LOST_GRACE or w not in self.lost_since]
+                if gone:
+                    raise RunFailed(f"{self._names(gone)} lost during a lockstep run (liveliness token gone "
+                                    f"for more than {LOST_GRACE:g} s)")
             n = int(rec.have_truth.sum())
             if now >= t_say:
                 self.log(f"frame {n}/{sc.frames} ({100.0 * n / sc.frames:.0f}%)")
@@ -269,8 +382,38 @@ class Supervisor:
                 break
         return done
 
+    def collect_truth(self, run):
+        """Ask the tracker for the truth frames the record misses (lost on the way), and record them."""
+        rec = self.recorder
+        missing = (~rec.have_truth).nonzero()[0]
+        if missing.size == 0:
+            return
+        key = wire.truth_history_key(self.fleet)
+        m, frames = rec.sc.m, rec.sc.frames
+        # contiguous ranges, at most HISTORY_MAX_FRAMES each
+        starts = [0] + [n for n in range(1, missing.size) if missing[n] != missing[n - 1] + 1]
+        ends = starts[1:] + [missing.size]
+        for a, b in zip(starts, ends):
+            for first in range(int(missing[a]), int(missing[b - 1]) + 1, wire.HISTORY_MAX_FRAMES):
+                last = min(int(missing[b - 1]), first + wire.HISTORY_MAX_FRAMES - 1)
+                for reply in self.s.get(key, payload=wire.encode_history_request(run, first, last), timeout=5.0):
+                    if reply.ok is None:
+                        continue
+                    try:
+                        k, q, z, ok, _ts = wire.decode_truth(reply.ok.payload.to_bytes(), run, m, frames)
+                    except wire.Reject as r:
+                        self.reject(str(r))
+                        continue
+                    if rec.on_truth(k, q, z, ok) is None:
+                        self.recovered_truth += 1
+        if self.recovered_truth:
+            self.events.append({"wall_s": None, "event": f"{self.recovered_truth} truth frame(s) missed on the wire "
+                                                         "were collected from the tracker"})
+
     def _summary(self, sc, needed, done, error, wall, total):
         agent_stats = {w[1]: self.replies.get(w, {}).get("stats", {}) for w in needed if w[0] == "agent"}
+        for why, n in self.inbox.take_dropped().items():
+            self.rejected[why] = self.rejected.get(why, 0) + n
         rejected = dict(self.rejected)
         by_who = {"supervisor": dict(self.rejected)}
         for w in needed:
@@ -279,11 +422,11 @@ class Supervisor:
             by_who[f"{w[0]} {w[1]}"] = counts
             for why, n in counts.items():
                 rejected[why] = rejected.get(why, 0) + n
-        processes = [{k: self.replies[w]["ready"][k] for k in ("role", "id", "pid", "host")}
+        processes = [{k: self.replies[w]["ready"].get(k) for k in ("role", "id", "pid", "host")}
                      for w in needed if "ready" in self.replies.get(w, {})]
         processes.append(node.identity("supervisor", 0))
         lat_err = [x for s in agent_stats.values() for x in s.get("lat_err_ms", [])]
-        ind = self.recorder.indicators()
+        ind = health.null_empty(self.recorder.indicators(), self.recorder.have_cmd)
         out = dict(ind)
         out.update({
             "frames": sc.frames,
@@ -307,8 +450,17 @@ class Supervisor:
             "wall_time_s": wall,
             "total_time_s": total,
             "frames_per_s": sc.frames / wall if wall and not error else None,
+            "reliability": {"recovered_truth_frames": self.recovered_truth,
+                            "duplicates_dropped": self.duplicates + int(done.get("duplicates") or 0)
+                            + sum(int(s.get("duplicates") or 0) for s in agent_stats.values()),
+                            "resent_frames": done.get("resent_frames"),
+                            "superseded": int(done.get("superseded") or 0)
+                            + sum(int(s.get("superseded") or 0) for s in agent_stats.values()),
+                            "rejoined": sorted(i for i, s in agent_stats.items() if s.get("rejoined"))},
             "config": sc.cfg,
         })
+        out["degraded"] = health.degraded(out, self.recorder.have_truth)
+        out["complete"] = bool(out["complete"]) and not out["degraded"]
         return out
 
 
@@ -329,6 +481,11 @@ def main(args):
     sup = None
     try:
         sup = Supervisor(session, fleet)
+        try:
+            sup.claim()
+        except FleetBusy as exc:
+            print(f"formation supervisor: error: {exc}", file=sys.stderr)
+            return 1
         sup.inbox.on_signals()
         if "sweep" not in raw:
             sup.log(f"run {cfg['experiment']['name']!r}: {scenario.frame_count(cfg)} frames, "

@@ -38,8 +38,10 @@ class Recorder:
         self.have_cmd = np.zeros((l, m), bool)
 
     def on_truth(self, k, q, z, ok):
-        if k >= self.sc.frames or self.have_truth[k]:
+        if k >= self.sc.frames:
             return "stale"
+        if self.have_truth[k]:
+            return "duplicate"
         m = self.sc.m
         self.rec.pose_true[k] = np.asarray(q, dtype=float).reshape(m, 3)
         self.rec.valid[k] = ok
@@ -47,8 +49,10 @@ class Recorder:
         return None
 
     def on_cmd(self, i, k, v, w, p, x):
-        if k >= self.sc.frames or self.have_cmd[k, i]:
+        if k >= self.sc.frames:
             return "stale"
+        if self.have_cmd[k, i]:
+            return "duplicate"
         r = self.rec
         r.cmd[k, i] = (v, w)
         r.zeta[k, i] = v

@@ -12,6 +12,7 @@ import numpy as np
 
 from formation import unicycle
 from formation.camera import Camera
+from formation.config import MAX_POSITION
 from formation.scenario import Perturbation, Scenario, first_frame_at_or_after
 
 #: realtime: a robot whose last command is older than this (s) is stopped.
@@ -29,13 +30,15 @@ def perturbations_from(items, sc: Scenario):
             raise ValueError(f"perturbation robot {robot!r} does not exist")
         if type(t) not in (int, float) or not np.isfinite(t) or t < 0:
             raise ValueError(f"perturbation time {t!r} is not a finite time >= 0")
+        if t > sc.frames * sc.dt:
+            raise ValueError(f"perturbation time {t!r} s is after the run ends ({sc.frames * sc.dt:g} s)")
         off, pose = p.get("offset"), p.get("pose")
         if (off is None) == (pose is None):
             raise ValueError("a perturbation gives exactly one of offset or pose")
         vec = off if off is not None else pose
         if (not isinstance(vec, list) or len(vec) != 3
-                or not all(type(x) in (int, float) and np.isfinite(x) for x in vec)):
-            raise ValueError(f"perturbation offset/pose {vec!r} is not three finite numbers")
+                or not all(type(x) in (int, float) and np.isfinite(x) and abs(x) <= MAX_POSITION for x in vec)):
+            raise ValueError(f"perturbation offset/pose {vec!r} is not three numbers within {MAX_POSITION:g}")
         out.append(Perturbation(first_frame_at_or_after(float(p["t"]), sc.dt), robot - 1,
                                 None if off is None else np.asarray(off, dtype=float),
                                 None if pose is None else np.asarray(pose, dtype=float)))

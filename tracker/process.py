@@ -7,6 +7,14 @@ Outputs: ``robot/<i>/pose`` for every robot, ``truth``, ``stats/tracker/0``;
 Lockstep: publish frame k, wait (with a timeout) for the command of frame k
 from every robot, step the bodies, next frame. Realtime: frames on the wall
 clock, never waiting; each command acts from its arrival.
+
+Reliability: commands are state (only the newest queued frame per robot waits).
+Lockstep: when no command has come for :data:`RESEND_AFTER` s, the frame's poses and
+truth are published again (at-least-once; agents answer a repeated pose with their
+message again and everyone drops repeats by run id and frame), so a router outage
+shorter than the lockstep timeout only pauses the run. Every truth message of the run
+is kept (up to :data:`HISTORY_BYTES`) and served on ``truth/history``, so the
+supervisor can collect the frames it missed (realtime) before writing the record.
 """
 from __future__ import annotations
 
@@ -22,7 +30,9 @@ from .lab import Lab, perturbations_from
 
 LOCKSTEP_TIMEOUT = float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0"))   # s per frame
 START_LEAD = 0.2            # s between "start" and frame 0 in realtime
-SAMPLES_MAX = 200_000
+SAMPLES_MAX = wire.SAMPLES_MAX
+RESEND_AFTER = 0.5          # s without a command before a lockstep frame is published again
+HISTORY_BYTES = 256 << 20   # truth payload bytes kept per run for the supervisor to collect
 
 
 class Stop(Exception):
@@ -41,29 +51,68 @@ class Tracker:
         self.pose_pubs = []
         self.truth_pub = node.publisher(session, wire.truth_key(fleet))
         self.stats_pub = node.publisher(session, wire.stats_key(fleet, "tracker", 0))
-        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run"),
-                     self.inbox.subscribe(session, wire.perturb_key(fleet), "perturb"),
-                     self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd")]
+        self.history = []                   # truth payloads of the current (or last) run, by frame
+        self.history_run = None
+        self.history_bytes = 0
+        self.resent_frames = 0
+        self.duplicates = 0
+        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run",
+                                          decode=lambda _k, b: wire.decode_run(b)),
+                     self.inbox.subscribe(session, wire.perturb_key(fleet), "perturb",
+                                          decode=lambda _k, b: wire.decode_perturb(b)),
+                     self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd", cap=wire.DATA_MAX,
+                                          decode=self._decode_cmd, latest=True)]
+        self.history_q = session.declare_queryable(wire.truth_history_key(fleet), self._serve_history)
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "tracker", 0))
         self.rejected = {}
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
 
-    def send(self, op, **fields):
-        self.stats_pub.put(wire.pack({"r": self.run, "op": op, **node.identity("tracker", 0), **fields}))
+    def send(self, op, run=None, **fields):
+        self.stats_pub.put(wire.encode_stats(self.run if run is None else run, op, node.identity("tracker", 0),
+                                             **fields))
+
+    def _decode_cmd(self, key, payload):
+        """On Zenoh's thread: ``(k, (run, robot0, k, v, omega))`` of a command of the current run."""
+        run, sc = self.run, self.sc
+        if run is None or sc is None:
+            raise wire.Reject("no run")
+        i, k, v, w, _p, _x, _ts = wire.decode_cmd_on(key, payload, run, sc.m, sc.frames)
+        return k, (run, i, k, v, w)
+
+    def _serve_history(self, query):
+        """On Zenoh's thread: reply with the kept truth messages of the frames asked for."""
+        try:
+            payload = query.payload
+            if payload is None or len(payload) > 1024:
+                return
+            run, first, last = wire.decode_history_request(payload.to_bytes())
+            hist = self.history
+            if run != self.history_run:
+                return
+            key = wire.truth_history_key(self.fleet)
+            for k in range(first, min(last + 1, len(hist))):
+                if hist[k] is not None:
+                    query.reply(key, hist[k])
+        except Exception:               # a bad request gets no reply (and never reaches the main loop)
+            self.inbox.count("bad history request")
 
     # ------------------------------------------------------------ control plane
     def prepare(self, run, cfg):
         """Set up a new run. A bad configuration is refused and leaves the current set-up alone."""
         try:
             sc = scenario.build(config.from_wire(cfg))
-        except ConfigError as exc:
+        except (ConfigError, ArithmeticError, ValueError, TypeError, KeyError) as exc:
             self.reject("bad config")
-            self.stats_pub.put(wire.pack({"r": run, "op": "error", **node.identity("tracker", 0),
-                                          "why": f"tracker: bad configuration: {exc}"}))
+            self.send("error", run=run, why=f"tracker: bad configuration: {exc}")
             return
-        self.run, self.sc, self.rejected, self.perturb_seqs = run, sc, {}, set()
+        self.inbox.take_dropped()
+        self.inbox.superseded = 0
+        self.resent_frames = self.duplicates = 0
+        self.history, self.history_run, self.history_bytes = [None] * sc.frames, run, 0
+        self.sc, self.rejected, self.perturb_seqs = sc, {}, set()
+        self.run = run
         self.lab = Lab(self.sc)
         self.lab.perturbations = []         # the supervisor hands them over on /perturb
         m = self.sc.m
@@ -72,37 +121,34 @@ class Tracker:
                                for i in range(len(self.pose_pubs), m)]
         self.send("ready")
 
-    def control(self, tag, payload, running):
-        """Handle a control-plane event; returns the start message when a run should begin."""
-        try:
-            msg = wire.decode_control(payload)
-        except wire.Reject as r:
-            self.reject(str(r))
-            return None
-        op, run = msg.get("op"), msg["r"]
+    def control(self, tag, msg, running):
+        """Handle a decoded control-plane event; returns the start message when a run should begin."""
         if tag == "perturb":
+            run, seq, items = msg
             if run != self.run or self.lab is None:
                 self.reject("other run")
                 return None
-            seq = msg.get("seq")
-            if seq is not None and seq in self.perturb_seqs:     # a repeat of one already taken
+            if seq in self.perturb_seqs:     # a repeat of one already taken
                 self.send("perturb-ack", n=0, seq=seq)
                 return None
             try:
-                items = perturbations_from(msg.get("list") or [], self.sc)
-            except (KeyError, TypeError, ValueError) as exc:
+                items = perturbations_from(items, self.sc)
+            except (KeyError, TypeError, ValueError, ArithmeticError) as exc:
                 self.reject("bad perturbation")
-                self.send("perturb-error", why=str(exc), seq=msg.get("seq"))
+                self.send("perturb-error", why=str(exc), seq=seq)
                 return None
             self.perturb_seqs.add(seq)
             self.lab.perturbations = sorted(self.lab.perturbations + items, key=lambda p: p.frame)
-            self.send("perturb-ack", n=len(items), seq=msg.get("seq"))
+            self.send("perturb-ack", n=len(items), seq=seq)
             return None
+        op, run = msg.op, msg.run
         if op == "prepare":
             if running:
                 self.reject("busy")
+                if run != self.run:
+                    self.send("error", run=run, why=f"tracker: busy with run {self.run} (refusing run {run})")
             elif run != self.run or self.lab is None:
-                self.prepare(run, msg.get("cfg"))
+                self.prepare(run, msg.cfg)
             else:
                 self.send("ready")
         elif run != self.run:
@@ -110,33 +156,50 @@ class Tracker:
         elif op == "start" and not running and self.lab is not None:
             return msg
         elif op == "abort" and running:
-            raise Stop(msg.get("why", "aborted by the supervisor"))
+            raise Stop(msg.why or "aborted by the supervisor")
         return None
 
     # ------------------------------------------------------------ frames
     def publish_frame(self, k, q, z, ok):
+        """Publish frame k; returns its payloads ``(poses, truth)`` (lockstep re-sends them)."""
         ts = time.time()
         run = self.run
         pubs = self.pose_pubs
+        poses = [wire.encode_pose(run, k, i + 1, z[i], ok[i], ts) for i in range(self.sc.m)]
         for i in range(self.sc.m):
-            pubs[i].put(wire.encode_pose(run, k, i + 1, z[i], ok[i], ts))
-        self.truth_pub.put(wire.encode_truth(run, k, q, z, ok, ts))
+            pubs[i].put(poses[i])
+        truth = wire.encode_truth(run, k, q, z, ok, ts)
+        self.truth_pub.put(truth)
+        if self.history_bytes < HISTORY_BYTES:
+            self.history[k] = truth
+            self.history_bytes += len(truth)
+        return poses, truth
 
-    def decode_cmd(self, key, payload):
-        """``(robot0, k, v, omega)`` of a command, or None (counted)."""
-        try:
-            return wire.decode_cmd_on(key, payload, self.run, self.sc.m)[:4]
-        except wire.Reject as r:
-            self.reject(str(r))
+    def republish(self, poses, truth):
+        self.resent_frames += 1
+        for pub, payload in zip(self.pose_pubs, poses):
+            pub.put(payload)
+        self.truth_pub.put(truth)
+
+    def decode_cmd(self, value):
+        """``(robot0, k, v, omega)`` of a command of this run, or None (counted)."""
+        if value[0] != self.run:
+            self.reject("other run")
             return None
+        return value[1:]
 
     def handle(self, ev, running=True):
         """Non-command events during a run; raises Stop on abort or signal."""
-        tag, _key, payload = ev
+        tag, _key, msg = ev
         if tag == "signal":
             self.quit = True
             raise Stop(f"tracker stopped by {_key}")
-        self.control(tag, payload, running)
+        try:
+            self.control(tag, msg, running)
+        except Stop:
+            raise
+        except Exception as exc:                # never out of a handler: counted, the run goes on
+            self.reject(f"handler {type(exc).__name__}")
 
     def run_lockstep(self):
         sc, lab = self.sc, self.lab
@@ -148,14 +211,22 @@ class Tracker:
         t_start = time.perf_counter()
         for k in range(sc.frames):
             q, z, ok = lab.frame(k)
-            self.publish_frame(k, q, z, ok)
+            poses, truth = self.publish_frame(k, q, z, ok)
             t_pub = time.perf_counter()
             have[:] = False
             n = 0
             deadline = t_pub + LOCKSTEP_TIMEOUT
+            t_resend = t_pub + RESEND_AFTER
             while n < m:
-                ev = get(deadline - time.perf_counter())
+                now = time.perf_counter()
+                ev = get(min(deadline, t_resend) - now)
                 if ev is None:
+                    now = time.perf_counter()
+                    if now < deadline:
+                        if now >= t_resend:          # nothing for a while: lost on the way? say it again
+                            self.republish(poses, truth)
+                            t_resend = now + RESEND_AFTER
+                        continue
                     missing = [i + 1 for i in range(m) if not have[i]]
                     return {"error": f"lockstep timeout: no command for frame {k} within {LOCKSTEP_TIMEOUT:g} s "
                                      f"from robot(s) {missing}", "frames_done": k,
@@ -163,13 +234,17 @@ class Tracker:
                 if ev[0] != "cmd":
                     self.handle(ev)
                     continue
-                c = self.decode_cmd(ev[1], ev[2])
+                c = self.decode_cmd(ev[2])
                 if c is None:
                     continue
                 i, kc, vi, wi = c
-                if kc != k or have[i]:
+                if have[i] and kc == k or kc == k - 1:
+                    self.duplicates += 1             # a repeat (answer to a re-sent pose)
+                    continue
+                if kc != k:
                     self.reject("stale")
                     continue
+                t_resend = time.perf_counter() + RESEND_AFTER
                 have[i] = True
                 v[i], w[i] = vi, wi
                 n += 1
@@ -193,7 +268,7 @@ class Tracker:
         last_k = -1
 
         def on_cmd(ev, now):
-            c = self.decode_cmd(ev[1], ev[2])
+            c = self.decode_cmd(ev[2])
             if c is None:
                 return
             i, kc, vi, wi = c
@@ -248,7 +323,11 @@ class Tracker:
         except Stop as stop:
             result = {"error": str(stop), "frames_done": None, "lat_cmd_ms": []}
         result["perturbations_applied"] = self.lab.applied
+        for why, n in self.inbox.take_dropped().items():
+            self.rejected[why] = self.rejected.get(why, 0) + n
         result["rejected"] = self.rejected
+        result.update(resent_frames=self.resent_frames, duplicates=self.duplicates,
+                      superseded=self.inbox.superseded)
         self.send("done", **result)
         self.lab = None
 
@@ -264,12 +343,17 @@ class Tracker:
             if tag == "cmd":
                 self.reject("no run")
                 continue
-            if self.control(tag, ev[2], running=False) is not None:
+            try:
+                start = self.control(tag, ev[2], running=False)
+            except Exception as exc:            # never out of a handler: counted, the loop goes on
+                self.reject(f"handler {type(exc).__name__}")
+                continue
+            if start is not None:
                 self.run_frames()
         return 0
 
     def close(self):
-        node.close_quietly(*self.subs, *self.pose_pubs, self.truth_pub, self.stats_pub, self.token)
+        node.close_quietly(*self.subs, self.history_q, *self.pose_pubs, self.truth_pub, self.stats_pub, self.token)
 
 
 def main(args):

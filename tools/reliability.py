@@ -1,0 +1,322 @@
+"""Reliability drills against a live fleet: hostile messages, a flood, restarts (see README "Reliability").
+
+    python tools/reliability.py inject ENDPOINT FLEET SECONDS [--flood-kb 900]
+        During a run: every single message that used to kill or silence a process (perturb at
+        t=1e308, perturb with seq=[1], a prepare with a new run id and a perturbation at t=1e308,
+        a tracker "done" with lat_cmd_ms="oops", a stats message with role=[1], a liveliness token
+        alive/agent/<superscript two>, a pose of robot 1 with frame 2^62), then junk payloads of
+        --flood-kb kB on robot/1/pose for SECONDS. Prints a JSON line of what it sent.
+
+    python tools/reliability.py measure [--out DIR]
+        Starts its own router, tracker, 4 agents and supervisors on a free loopback port and measures:
+        the hostile lockstep run against `formation reference` (bit-identical? rejected counts, RSS of
+        every process), agent 3 killed and restarted in realtime (resume time), the router killed and
+        restarted in lockstep (bit-identical?) and in realtime (truth frames missing, resume time),
+        two supervisors on one fleet. Prints one JSON document.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgpack
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from formation import launch, node, wire  # noqa: E402
+
+BAD_CFG_NOTE = "t=1e308"
+
+
+def current_run(session, fleet, wait=10.0):
+    t_end = time.monotonic() + wait
+    while time.monotonic() < t_end:
+        for reply in session.get(wire.config_key(fleet), timeout=0.5):
+            if reply.ok is not None:
+                found = wire.decode_config_reply(reply.ok.payload.to_bytes())
+                if found:
+                    return found
+        time.sleep(0.05)
+    return None
+
+
+def inject(endpoint, fleet, seconds, flood_kb=900):
+    """The single hostile messages, then the flood; returns counts of what was sent."""
+    session = node.open_session(connect=[endpoint])
+    sent = {}
+    token = None
+    try:
+        found = current_run(session, fleet)
+        if found is None:
+            raise SystemExit("reliability inject: no run in progress")
+        run, cfg = found
+        pk = wire.perturb_key(fleet)
+
+        def put(key, payload, what):
+            session.put(key, payload)
+            sent[what] = sent.get(what, 0) + 1
+
+        put(pk, msgpack.packb({"r": run, "op": "perturb", "seq": "x1",
+                               "list": [{"t": 1e308, "robot": 1, "offset": [0.0, 0.1, 0.0]}]}), "perturb t=1e308")
+        put(pk, msgpack.packb({"r": run, "op": "perturb", "seq": [1],
+                               "list": [{"t": 0.0, "robot": 1, "offset": [0.0, 0.1, 0.0]}]}), "perturb seq=[1]")
+        bad = json.loads(json.dumps(cfg))
+        bad["perturbation"] = [{"t": 1e308, "robot": 1, "offset": [0.0, 0.1, 0.0], "pose": None}]
+        put(wire.run_key(fleet), msgpack.packb({"r": "feedf00d", "op": "prepare", "cfg": bad}),
+            "prepare new run, perturbation t=1e308")
+        put(wire.stats_key(fleet, "tracker", 0), msgpack.packb({"r": run, "op": "done", "role": "tracker", "id": 0,
+                                                                "lat_cmd_ms": "oops"}), "done lat_cmd_ms=oops")
+        put(wire.stats_key(fleet, "agent", 1), msgpack.packb({"r": run, "op": "stats", "role": [1], "id": 1}),
+            "stats role=[1]")
+        token = session.liveliness().declare_token(f"{wire.root(fleet)}/alive/agent/\u00b2")
+        sent["liveliness alive/agent/\u00b2"] = 1
+        put(wire.pose_key(fleet, 1), wire.encode_pose(run, 2 ** 62, 1, (0.0, 0.0, 0.0), True, time.time()),
+            "pose k=2^62")
+        junk = os.urandom(flood_kb * 1024)
+        pub = session.declare_publisher(wire.pose_key(fleet, 1), congestion_control=node.zenoh.CongestionControl.DROP)
+        t_end = time.monotonic() + seconds
+        n = 0
+        while time.monotonic() < t_end:
+            pub.put(junk)
+            n += 1
+            time.sleep(0.002)
+        pub.undeclare()
+        sent[f"flood {flood_kb} kB on robot/1/pose"] = n
+    finally:
+        node.close_quietly(token)
+        session.close()
+    return sent
+
+
+# ---------------------------------------------------------------- measure
+def _cmd(*argv):
+    return [sys.executable, "-m", "formation.cli", *map(str, argv)]
+
+
+def rss_mb(pid):
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+class Fleet:
+    """Router, tracker and agents on a free loopback port (for the measurements and the tests)."""
+
+    def __init__(self, tmp: Path, agents: int, fleet: str):
+        self.port = launch.free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.fleet = fleet
+        self.logs = tmp / f"logs-{fleet}"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs = {}
+        self.spawn_router()
+        self.spawn("tracker", "tracker", "--connect", self.endpoint, "--fleet", fleet)
+        for i in range(1, agents + 1):
+            self.spawn_agent(i)
+
+    def spawn(self, name, *argv):
+        log = open(self.logs / f"{name}.log", "ab")
+        self.procs[name] = subprocess.Popen(_cmd(*argv), stdout=log, stderr=subprocess.STDOUT,
+                                            stdin=subprocess.DEVNULL, cwd=ROOT)
+        log.close()
+        return self.procs[name]
+
+    def spawn_router(self):
+        p = self.spawn("router", "router", "--listen", self.endpoint)
+        launch.wait_port(self.port, 10, p)
+
+    def spawn_agent(self, i):
+        return self.spawn(f"agent{i}", "agent", "--id", i, "--connect", self.endpoint, "--fleet", self.fleet)
+
+    def kill(self, name):
+        self.procs[name].send_signal(signal.SIGKILL)
+        self.procs[name].wait(10)
+
+    def supervisor(self, config, out, wait=30):
+        return subprocess.Popen(_cmd("supervisor", "--config", config, "--out", out, "--connect", self.endpoint,
+                                     "--wait", wait), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=ROOT)
+
+    def rss(self):
+        return {name: rss_mb(p.pid) for name, p in self.procs.items() if p.poll() is None}
+
+    def stop(self):
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        t_end = time.monotonic() + 15
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def config_text(fleet, duration, realtime=False):
+    return (f'[experiment]\nname = "rel"\nduration = {duration}\nfleet = "{fleet}"\n'
+            + ('mode = "realtime"\n' if realtime else "")
+            + '[topology]\npreset = "F"\n[[initial]]\nrobot = 2\noffset = [-0.1, 0.05, 0.0]\n')
+
+
+def summary(out):
+    with open(Path(out) / "summary.json") as f:
+        return json.load(f)
+
+
+def reference(cfg, out):
+    subprocess.run(_cmd("reference", "--config", cfg, "--out", out, "--no-figures"), check=True,
+                   capture_output=True, cwd=ROOT, timeout=120)
+    return summary(out)
+
+
+def same(a, b):
+    return all(a[k] == b[k] for k in ("P_ind", "P_form", "P_total")) and a["per_robot"] == b["per_robot"]
+
+
+def wait_frames(sup_out_fleet_session, fleet, n_frames, timeout):
+    """Wait until the live run has recorded n frames (via the truth key), bounded."""
+    session, got = sup_out_fleet_session, []
+    sub = session.declare_subscriber(wire.truth_key(fleet), lambda s: got.append(1))
+    t_end = time.monotonic() + timeout
+    try:
+        while len(got) < n_frames and time.monotonic() < t_end:
+            time.sleep(0.02)
+    finally:
+        sub.undeclare()
+    return len(got) >= n_frames
+
+
+def drill_hostile(fleet, tmp):
+    cfg = tmp / "hostile.toml"
+    cfg.write_text(config_text(fleet.fleet, 10.0))
+    sup = fleet.supervisor(cfg, tmp / "hostile")
+    inj = subprocess.run([sys.executable, str(Path(__file__)), "inject", fleet.endpoint, fleet.fleet, "4"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    out, err = sup.communicate(timeout=120)
+    got, ref = summary(tmp / "hostile"), reference(cfg, tmp / "hostile-ref")
+    return {"sent": json.loads(inj.stdout.strip().splitlines()[-1]) if inj.returncode == 0 else inj.stderr,
+            "supervisor_exit": sup.returncode, "bit_identical": same(got, ref),
+            "rejected_messages": got["rejected_messages"], "rejected_by_reason": got["rejected_by_reason"],
+            "alive": {n: p.poll() is None for n, p in fleet.procs.items()}, "rss_mb": fleet.rss(),
+            "complete": got["complete"], "degraded": got["degraded"]}
+
+
+def drill_agent_restart(fleet, tmp):
+    cfg = tmp / "rejoin.toml"
+    cfg.write_text(config_text(fleet.fleet, 8.0, realtime=True))
+    sup = fleet.supervisor(cfg, tmp / "rejoin")
+    session = node.open_session(connect=[fleet.endpoint])
+    try:
+        current_run(session, fleet.fleet)
+        wait_frames(session, fleet.fleet, 60, 30)
+    finally:
+        session.close()
+    fleet.kill("agent3")
+    time.sleep(1.0)
+    t_spawn = time.time()
+    fleet.spawn_agent(3)
+    sup.communicate(timeout=60)
+    s = summary(tmp / "rejoin")
+    resumed = [e for e in s["events"] if "robot 3 commands resumed" in e["event"]]
+    return {"events": [e["event"] for e in s["events"]],
+            "resume_s": resumed[0]["epoch_s"] - t_spawn if resumed else None,
+            "missing_frames": s["missing_frames"], "error": s["error"], "summary": s}
+
+
+def drill_router_restart(fleet, tmp, realtime, outage=1.0):
+    name = "router-rt" if realtime else "router-ls"
+    cfg = tmp / f"{name}.toml"
+    cfg.write_text(config_text(fleet.fleet, 8.0 if realtime else 20.0, realtime=realtime))
+    sup = fleet.supervisor(cfg, tmp / name)
+    session = node.open_session(connect=[fleet.endpoint])
+    try:
+        current_run(session, fleet.fleet)
+        wait_frames(session, fleet.fleet, 60, 30)
+    finally:
+        session.close()
+    fleet.kill("router")
+    time.sleep(outage)
+    t_back = time.time()
+    fleet.spawn_router()
+    out, err = sup.communicate(timeout=120)
+    s = summary(tmp / name)
+    res = {"supervisor_exit": sup.returncode, "error": s["error"], "events": [e["event"] for e in s["events"]],
+           "reliability": s.get("reliability"), "summary": s, "t_back": t_back}
+    if realtime:
+        res["truth_frames_missing"] = sum(1 for e in s["degraded"] if "truth missing" in e)
+        back = [e["epoch_s"] for e in s["events"] if "tracker 0 rejoined" in e["event"]]
+        res["reconnect_s"] = back[0] - t_back if back else None
+    else:
+        res["bit_identical"] = same(s, reference(cfg, tmp / f"{name}-ref")) if s["error"] is None else False
+    return res
+
+
+def drill_two_supervisors(fleet, tmp):
+    cfg = tmp / "two.toml"
+    cfg.write_text(config_text(fleet.fleet, 6.0))
+    first = fleet.supervisor(cfg, tmp / "two-a")
+    session = node.open_session(connect=[fleet.endpoint])
+    try:
+        current_run(session, fleet.fleet)
+    finally:
+        session.close()
+    second = fleet.supervisor(cfg, tmp / "two-b")
+    o2, e2 = second.communicate(timeout=60)
+    first.communicate(timeout=120)
+    got = summary(tmp / "two-a")
+    return {"second_exit": second.returncode, "second_stderr": e2.strip().splitlines()[-1:],
+            "first_bit_identical": same(got, reference(cfg, tmp / "two-ref"))}
+
+
+def measure(out_dir):
+    tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-rel-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    fleet = Fleet(tmp, 4, f"rel{os.getpid()}")
+    try:
+        res = {"hostile": drill_hostile(fleet, tmp),
+               "agent_restart": drill_agent_restart(fleet, tmp),
+               "router_restart_lockstep": drill_router_restart(fleet, tmp, realtime=False),
+               "router_restart_realtime": drill_router_restart(fleet, tmp, realtime=True),
+               "two_supervisors": drill_two_supervisors(fleet, tmp)}
+        res["rss_mb_end"] = fleet.rss()
+    finally:
+        fleet.stop()
+    for drill in res.values():
+        if isinstance(drill, dict):
+            drill.pop("summary", None)
+    return res
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    i = sub.add_parser("inject")
+    i.add_argument("endpoint")
+    i.add_argument("fleet")
+    i.add_argument("seconds", type=float)
+    i.add_argument("--flood-kb", type=int, default=900)
+    m = sub.add_parser("measure")
+    m.add_argument("--out")
+    a = p.parse_args()
+    if a.cmd == "inject":
+        print(json.dumps(inject(a.endpoint, a.fleet, a.seconds, a.flood_kb)))
+    else:
+        print(json.dumps(measure(a.out), indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
