@@ -396,7 +396,9 @@ class Supervisor:
         for a, b in zip(starts, ends):
             for first in range(int(missing[a]), int(missing[b - 1]) + 1, wire.HISTORY_MAX_FRAMES):
                 last = min(int(missing[b - 1]), first + wire.HISTORY_MAX_FRAMES - 1)
-                for reply in self.s.get(key, payload=wire.encode_history_request(run, first, last), timeout=5.0):
+                # one reply per frame on one key: no consolidation, or Zenoh keeps only the last
+                for reply in self.s.get(key, payload=wire.encode_history_request(run, first, last), timeout=5.0,
+                                        consolidation=node.zenoh.ConsolidationMode.NONE):
                     if reply.ok is None:
                         continue
                     try:

@@ -200,16 +200,23 @@ def wait_frames(sup_out_fleet_session, fleet, n_frames, timeout):
     return len(got) >= n_frames
 
 
-def drill_hostile(fleet, tmp):
-    cfg = tmp / "hostile.toml"
-    cfg.write_text(config_text(fleet.fleet, 10.0))
-    sup = fleet.supervisor(cfg, tmp / "hostile")
+def drill_hostile(fleet, tmp, realtime=False):
+    """The single messages, the far-future pose, the flood and tests/chaos.py's fuzz during one run."""
+    name = "hostile-rt" if realtime else "hostile"
+    cfg = tmp / f"{name}.toml"
+    cfg.write_text(config_text(fleet.fleet, 10.0, realtime=realtime))
+    sup = fleet.supervisor(cfg, tmp / name)
+    chaos = subprocess.Popen([sys.executable, str(ROOT / "tests" / "chaos.py"), fleet.endpoint, fleet.fleet, "6", "4"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     inj = subprocess.run([sys.executable, str(Path(__file__)), "inject", fleet.endpoint, fleet.fleet, "4"],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    fuzz_out, _ = chaos.communicate(timeout=60)
     out, err = sup.communicate(timeout=120)
-    got, ref = summary(tmp / "hostile"), reference(cfg, tmp / "hostile-ref")
+    got = summary(tmp / name)
+    ref = reference(tmp / f"{name}.toml", tmp / f"{name}-ref") if not realtime else None
     return {"sent": json.loads(inj.stdout.strip().splitlines()[-1]) if inj.returncode == 0 else inj.stderr,
-            "supervisor_exit": sup.returncode, "bit_identical": same(got, ref),
+            "fuzz_messages": int(fuzz_out.strip() or 0), "missing_frames": got["missing_frames"],
+            "supervisor_exit": sup.returncode, "bit_identical": same(got, ref) if ref else None,
             "rejected_messages": got["rejected_messages"], "rejected_by_reason": got["rejected_by_reason"],
             "alive": {n: p.poll() is None for n, p in fleet.procs.items()}, "rss_mb": fleet.rss(),
             "complete": got["complete"], "degraded": got["degraded"]}
@@ -250,8 +257,8 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
         session.close()
     fleet.kill("router")
     time.sleep(outage)
+    fleet.spawn_router()               # returns once the new router accepts connections
     t_back = time.time()
-    fleet.spawn_router()
     out, err = sup.communicate(timeout=120)
     s = summary(tmp / name)
     res = {"supervisor_exit": sup.returncode, "error": s["error"], "events": [e["event"] for e in s["events"]],
@@ -260,6 +267,8 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
         res["truth_frames_missing"] = sum(1 for e in s["degraded"] if "truth missing" in e)
         back = [e["epoch_s"] for e in s["events"] if "tracker 0 rejoined" in e["event"]]
         res["reconnect_s"] = back[0] - t_back if back else None
+        resumed = [e["epoch_s"] for e in s["events"] if "commands resumed" in e["event"]]
+        res["resume_s"] = max(resumed) - t_back if len(resumed) == s["robots"] else None
     else:
         res["bit_identical"] = same(s, reference(cfg, tmp / f"{name}-ref")) if s["error"] is None else False
     return res
@@ -288,6 +297,7 @@ def measure(out_dir):
     fleet = Fleet(tmp, 4, f"rel{os.getpid()}")
     try:
         res = {"hostile": drill_hostile(fleet, tmp),
+               "hostile_realtime": drill_hostile(fleet, tmp, realtime=True),
                "agent_restart": drill_agent_restart(fleet, tmp),
                "router_restart_lockstep": drill_router_restart(fleet, tmp, realtime=False),
                "router_restart_realtime": drill_router_restart(fleet, tmp, realtime=True),

@@ -1,0 +1,147 @@
+"""The control plane's strict decoders, the bounded inbox and the bounds of config and perturbations."""
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+
+from conftest import resolved
+from formation import config, node, scenario, wire
+from formation.config import ConfigError
+from formation.tracker.lab import perturbations_from
+
+IDENT = {"role": "agent", "id": 2, "pid": 123, "host": "h"}
+
+
+def test_run_messages_round_trip_and_reject_junk():
+    cfg = resolved()
+    assert wire.decode_run(wire.encode_prepare("abcd", cfg)) == ("prepare", "abcd", cfg, None)
+    assert wire.decode_run(wire.encode_start("abcd")) == ("start", "abcd", None, None)
+    assert wire.decode_run(wire.encode_end("abcd")).op == "end"
+    assert wire.decode_run(wire.encode_abort("abcd", "why")).why == "why"
+    for bad in ({"r": "a", "op": "prepare"}, {"r": "a", "op": "prepare", "cfg": [1]}, {"r": 1, "op": "start"},
+                {"r": "a", "op": "jump"}, {"r": "a" * 65, "op": "end"}, {"r": "a", "op": "abort", "why": 3}):
+        with pytest.raises(wire.Reject):
+            wire.decode_run(msgpack.packb(bad))
+
+
+def test_perturb_decoder_rejects_unhashable_seq():
+    assert wire.decode_perturb(wire.encode_perturb("r1", "s1", [{"t": 0.0}])) == ("r1", "s1", [{"t": 0.0}])
+    for bad in ({"r": "r1", "op": "perturb", "seq": [1], "list": []},
+                {"r": "r1", "op": "perturb", "seq": "s", "list": "x"},
+                {"r": "r1", "op": "perturb", "seq": "s", "list": [1]}):
+        with pytest.raises(wire.Reject):
+            wire.decode_perturb(msgpack.packb(bad))
+
+
+def test_stats_decoder_checks_every_field():
+    msg = wire.decode_stats(wire.encode_stats("r1", "stats", IDENT, published_msgs=3, lat_err_ms=[0.5, 1],
+                                              rejected={"stale": 2}, links=[[1, 4, 400]]),
+                            key="formation/f/stats/agent/2")
+    assert msg["published_msgs"] == 3 and msg["links"] == [[1, 4, 400]] and msg["role"] == "agent"
+    base = {"r": "r1", "op": "done", "role": "tracker", "id": 0, "pid": 1, "host": "h"}
+    for field, value in (("lat_cmd_ms", "oops"), ("lat_cmd_ms", [math.nan]), ("frames_done", -1),
+                         ("rejected", {"x": "y"}), ("perturbations_applied", [{"frame": 1}])):
+        with pytest.raises(wire.Reject, match=f"bad {field}"):
+            wire.decode_stats(msgpack.packb({**base, field: value}))
+    for bad in ({**base, "role": [1]}, {**base, "id": 7}, {**base, "role": "agent", "id": 0}, {**base, "op": "x"}):
+        with pytest.raises(wire.Reject):
+            wire.decode_stats(msgpack.packb(bad))
+    with pytest.raises(wire.Reject, match="wrong sender"):
+        wire.decode_stats(msgpack.packb(base), key="formation/f/stats/agent/1")
+    with pytest.raises(ValueError, match="unknown field"):
+        wire.encode_stats("r1", "ready", IDENT, surprise=1)
+
+
+def test_liveliness_keys_name_participants_or_nothing():
+    assert wire.participant_of_key("formation/f/alive/agent/3") == ("agent", 3)
+    assert wire.participant_of_key("formation/f/alive/tracker/0") == ("tracker", 0)
+    assert wire.participant_of_key("formation/f/alive/supervisor/0001abc") == ("supervisor", "0001abc")
+    for bad in ("formation/f/alive/agent/\u00b2", "formation/f/alive/agent/0", "formation/f/alive/robot/1",
+                "formation/f/alive/tracker/1", "formation/f/alive/agent/99999999", "alive"):
+        assert wire.participant_of_key(bad) is None, bad
+
+
+def test_data_frames_are_bounded_by_the_run():
+    payload = wire.encode_pose("r1", 2 ** 62, 1, (0.0, 0.0, 0.0), True, 0.0)
+    assert wire.decode_pose(payload, "r1", 1)[0] == 2 ** 62          # unbounded when no run length is given
+    with pytest.raises(wire.Reject, match="beyond the run"):
+        wire.decode_pose(payload, "r1", 1, frames=120)
+    assert wire.decode_config_reply(wire.encode_config_reply("", None)) is None
+    assert wire.decode_config_reply(wire.encode_config_reply("r1", {"a": 1})) == ("r1", {"a": 1})
+    with pytest.raises(wire.Reject):
+        wire.decode_pose(b"\x00" * (wire.DATA_MAX + 1), "r1", 1)
+
+
+def test_config_rejects_perturbations_after_the_run_and_absurd_offsets():
+    with pytest.raises(ConfigError, match=r"^perturbation\.t: 1e\+308 s"):
+        resolved({"experiment": {"duration": 2.0}, "perturbation": [{"t": 1e308, "robot": 1, "offset": [0, 0, 0]}]})
+    with pytest.raises(ConfigError, match=r"initial\[0\]\.offset\[0\]"):
+        resolved({"initial": [{"robot": 1, "offset": [1e300, 0, 0]}]})
+    sc = scenario.build(resolved({"experiment": {"duration": 2.0}}))
+    with pytest.raises(ValueError, match="after the run ends"):
+        perturbations_from([{"t": 1e308, "robot": 1, "offset": [0.0, 0.1, 0.0]}], sc)
+    with pytest.raises(ValueError, match="three numbers"):
+        perturbations_from([{"t": 0.5, "robot": 1, "offset": [1e306, 0.1, 0.0]}], sc)
+    assert config.MAX_POSITION == 1e4
+
+
+class _Bytes:
+    def __init__(self, b):
+        self.b = b
+
+    def __len__(self):
+        return len(self.b)
+
+    def to_bytes(self):
+        return self.b
+
+
+class _Sample:
+    def __init__(self, key, payload):
+        self.key_expr = key
+        self.payload = _Bytes(payload)
+
+
+class _Session:
+    """Stands in for a Zenoh session: keeps the subscriber callback so the test can call it."""
+
+    def declare_subscriber(self, key, cb):
+        self.cb = cb
+        return None
+
+
+def _pose_decoder(_key, payload):
+    k, p, ok, ts = wire.decode_pose(payload, "r1", 1, 100)
+    return k, k
+
+
+def test_latest_slot_keeps_the_newest_frame_and_never_an_oversized_or_future_one():
+    inbox, s = node.Inbox(), _Session()
+    inbox.subscribe(s, "k", "pose", cap=wire.DATA_MAX, decode=_pose_decoder, latest=True)
+    pose = lambda k: wire.encode_pose("r1", k, 1, (0.0, 0.0, 0.0), True, 0.0)  # noqa: E731
+    for k in (3, 1, 5, 4):
+        s.cb(_Sample("k", pose(k)))
+    s.cb(_Sample("k", pose(2 ** 62)))                    # beyond the run: never reaches the slot
+    s.cb(_Sample("k", b"\x00" * 900_000))                 # oversized: dropped unread
+    assert inbox.get(0) == ("pose", "k", 5) and inbox.get(0) is None
+    assert inbox.superseded == 1
+    assert inbox.take_dropped() == {"stale": 2, "beyond the run": 1, "oversized": 1}
+    s.cb(_Sample("k", pose(6)))                           # after the slot was taken, the next one queues again
+    assert inbox.get(0) == ("pose", "k", 6)
+
+
+def test_fifo_subscription_is_bounded_and_a_flood_of_junk_never_queues():
+    inbox, s = node.Inbox(), _Session()
+    inbox.subscribe(s, "k", "run", decode=lambda _k, b: wire.decode_run(b), bound=3)
+    for _ in range(1000):
+        s.cb(_Sample("k", b"junk"))
+    for n in range(5):
+        s.cb(_Sample("k", wire.encode_end(f"r{n}")))
+    got = []
+    while (ev := inbox.get(0)) is not None:
+        got.append(ev[2].run)
+    assert got == ["r0", "r1", "r2"]
+    assert inbox.take_dropped() == {"malformed": 1000, "overflow": 2}
+    assert inbox.q.qsize() == 0
