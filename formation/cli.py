@@ -23,8 +23,8 @@ def _progress(prefix):
 
 def print_indicators(summary, file=sys.stdout):
     print(f"{'P_ind':>10} {'P_form':>10} {'P_total':>10} {'frames':>7}", file=file)
-    print(f"{summary['P_ind']:10.6f} {summary['P_form']:10.6f} {summary['P_total']:10.6f} {summary['frames']:7d}",
-          file=file)
+    ind = [f"{x:10.6f}" if x is not None else f"{'null':>10}" for x in (summary[k] for k in ("P_ind", "P_form", "P_total"))]
+    print(f"{' '.join(ind)} {summary['frames']:7d}", file=file)
     bw = summary.get("bandwidth")
     if bw:
         print(f"error exchange: {bw['error_msgs_per_s']:.1f} msg/s, {bw['error_payload_bytes_per_s']:.0f} B/s "

@@ -38,7 +38,7 @@ RESEND = 0.5                 # s between repeats of an unacknowledged control me
 STATS_TIMEOUT = 5.0          # s to collect the agents' counters after a run
 #: s a participant may be gone during a lockstep run (a router restart) before the run fails; shorter
 #: than the tracker's lockstep timeout, so a dead agent is named here first
-LOST_GRACE = min(3.0, 0.6 * float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0")))
+LOST_GRACE = 0.6 * float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0"))
 CLAIM_SETTLE = 0.3           # s for a just-declared supervisor token to reach the other supervisors
 
 

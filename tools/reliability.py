@@ -33,7 +33,9 @@ sys.path.insert(0, str(ROOT))
 
 from formation import launch, node, wire  # noqa: E402
 
-BAD_CFG_NOTE = "t=1e308"
+#: the drills' lockstep timeout (s): a router restart (kill, 1 s, a new router process) must fit in it
+#: even on a loaded 2-core machine, where starting the router alone can take a few seconds
+LIVE_ENV = {"FORMATION_LOCKSTEP_TIMEOUT": "15"}
 
 
 def current_run(session, fleet, wait=10.0):
@@ -115,7 +117,8 @@ def rss_mb(pid):
 class Fleet:
     """Router, tracker and agents on a free loopback port (for the measurements and the tests)."""
 
-    def __init__(self, tmp: Path, agents: int, fleet: str):
+    def __init__(self, tmp: Path, agents: int, fleet: str, env=None):
+        self.env = {**os.environ, **(env or {})}
         self.port = launch.free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.fleet = fleet
@@ -130,7 +133,7 @@ class Fleet:
     def spawn(self, name, *argv):
         log = open(self.logs / f"{name}.log", "ab")
         self.procs[name] = subprocess.Popen(_cmd(*argv), stdout=log, stderr=subprocess.STDOUT,
-                                            stdin=subprocess.DEVNULL, cwd=ROOT)
+                                            stdin=subprocess.DEVNULL, cwd=ROOT, env=self.env)
         log.close()
         return self.procs[name]
 
@@ -148,7 +151,7 @@ class Fleet:
     def supervisor(self, config, out, wait=30):
         return subprocess.Popen(_cmd("supervisor", "--config", config, "--out", out, "--connect", self.endpoint,
                                      "--wait", wait), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                cwd=ROOT)
+                                cwd=ROOT, env=self.env)
 
     def rss(self):
         return {name: rss_mb(p.pid) for name, p in self.procs.items() if p.poll() is None}
@@ -255,6 +258,7 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
         wait_frames(session, fleet.fleet, 60, 30)
     finally:
         session.close()
+    t_kill = time.time()
     fleet.kill("router")
     time.sleep(outage)
     fleet.spawn_router()               # returns once the new router accepts connections
@@ -262,7 +266,7 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
     out, err = sup.communicate(timeout=120)
     s = summary(tmp / name)
     res = {"supervisor_exit": sup.returncode, "error": s["error"], "events": [e["event"] for e in s["events"]],
-           "reliability": s.get("reliability"), "summary": s, "t_back": t_back}
+           "reliability": s.get("reliability"), "summary": s, "outage_s": t_back - t_kill}
     if realtime:
         res["truth_frames_missing"] = sum(1 for e in s["degraded"] if "truth missing" in e)
         back = [e["epoch_s"] for e in s["events"] if "tracker 0 rejoined" in e["event"]]
@@ -294,7 +298,7 @@ def drill_two_supervisors(fleet, tmp):
 def measure(out_dir):
     tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-rel-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    fleet = Fleet(tmp, 4, f"rel{os.getpid()}")
+    fleet = Fleet(tmp, 4, f"rel{os.getpid()}", env=LIVE_ENV)
     try:
         res = {"hostile": drill_hostile(fleet, tmp),
                "hostile_realtime": drill_hostile(fleet, tmp, realtime=True),
