@@ -210,6 +210,9 @@ class Supervisor:
             if msg["r"] != self.run:
                 return
             who = (msg["role"], msg["id"])
+            if msg["role"] == "agent" and msg["id"] > self.recorder.sc.m:
+                self.reject("not in this run")
+                return
             msg["_t"] = time.perf_counter()
             self.replies.setdefault(who, {})[msg["op"]] = msg
 

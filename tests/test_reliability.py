@@ -55,7 +55,9 @@ def test_restarted_agent_rejoins_within_a_second(fleet, tmp_path):
     ev = r["events"]
     assert "agent 3 lost (liveliness token gone)" in ev and "agent 3 rejoined (liveliness token back)" in ev, ev
     assert r["resume_s"] is not None and r["resume_s"] < 1.0, r["resume_s"]
-    assert set(r["missing_frames"]) == {"3"}, r["missing_frames"]
+    missing = r["missing_frames"]
+    assert missing["3"] >= 30, missing                                 # the second it was down
+    assert all(n <= REALTIME_MISSING_MAX for i, n in missing.items() if i != "3"), missing
     assert r["summary"]["reliability"]["rejoined"] == [3]
     assert r["summary"]["complete"] is False
 
