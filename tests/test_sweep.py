@@ -335,7 +335,8 @@ def test_progress_bar_redraws_one_line_on_a_tty():
 
 # ---------------------------------------------------------------- the command
 def test_command_reference_runner(write_toml, tmp_path, capsys):
-    path = write_toml(SMALL.replace("duration = 1.5", "duration = 0.5"))
+    # (a perturbation after the run's end is a config error: keep it inside the shorter run)
+    path = write_toml(SMALL.replace("duration = 1.5", "duration = 0.5").replace("t = 0.8", "t = 0.3"))
     out = tmp_path / "out"
     rc = sweep.main(["--config", path, "--out", str(out), "--runner", "reference", "--no-run-figures"])
     assert rc == 0
