@@ -16,7 +16,10 @@ sys.path.insert(0, str(ROOT / "tools"))
 import reliability as drills  # noqa: E402
 
 RSS_MAX_MB = 150.0
-REALTIME_MISSING_MAX = 6        # frames of 300 per robot (2%)
+#: realtime frames (of 300 per robot) a robot may miss while a fuzz, a flood and the injectors share the
+#: 2 cores with it: 0 on a quiet machine, 12-14 measured under heavy load from parallel work; a message
+#: that silences a robot (the 2^62 pose did) costs hundreds
+REALTIME_MISSING_MAX = 30
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +46,6 @@ def test_hostile_messages_flood_and_fuzz_leave_lockstep_bit_identical(fleet, tmp
 def test_hostile_messages_cost_no_command_in_realtime(fleet, tmp_path):
     r = drills.drill_hostile(fleet, tmp_path, realtime=True)
     assert r["supervisor_exit"] == 0, r
-    # none on a quiet machine; a few under heavy CPU load (the fuzz, the flood and 3 injectors share 2 cores)
     assert all(n <= REALTIME_MISSING_MAX for n in r["missing_frames"].values()), r["missing_frames"]
     assert all(r["alive"].values()), r["alive"]
     assert all(mb < RSS_MAX_MB for mb in r["rss_mb"].values()), r["rss_mb"]
