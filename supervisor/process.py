@@ -322,12 +322,13 @@ class Supervisor:
                 self.events.append({"wall_s": None, "event": f"collecting missed truth failed: {exc!r}"})
 
         # end of run: collect every agent's counters (what is there within the timeout)
-        self.run_pub.put(wire.encode_end(run))
+        end = wire.encode_end(run)
         agents = [w for w in needed if w[0] == "agent"]
-        try:
+        try:                                 # "end" is repeated until every agent has answered
             self._wait(lambda: not self._missing([a for a in agents if a in self.alive], "stats"),
                        1.0 if interrupted else STATS_TIMEOUT,
-                       lambda: "counters from " + self._names(self._missing(agents, "stats")))
+                       lambda: "counters from " + self._names(self._missing(agents, "stats")),
+                       resend=lambda: self.run_pub.put(end))
         except (RunFailed, KeyboardInterrupt) as exc:
             self.events.append({"wall_s": None, "event": str(exc) or "interrupted"})
         try:
@@ -352,11 +353,16 @@ class Supervisor:
         t_say = time.perf_counter() + 2.0
         t_check = 0.0
         tracker = self.replies.setdefault(("tracker", 0), {})
+        start = wire.encode_start(self.run)
+        t_start = time.perf_counter() + RESEND
         while "done" not in tracker:
             self.pump(0.2)
             now = time.perf_counter()
             if now < t_check:
                 continue
+            if now >= t_start and not rec.have_truth.any():     # the start may have been lost: say it again
+                self.run_pub.put(start)
+                t_start = now + RESEND
             t_check = now + 0.2                    # the checks below, five times a second
             if now > t_end:
                 raise RunFailed("the tracker did not finish the realtime run in time")
