@@ -25,7 +25,7 @@ from formation.config import ConfigError
 from .robot import RobotBrain
 
 LATENCY_SAMPLES_MAX = wire.SAMPLES_MAX
-RUN_IDLE = 20.0        # s without a pose after which a run in progress no longer blocks a new prepare
+RUN_IDLE = 10.0        # s without a pose after which a run in progress no longer blocks a new prepare
 REALTIME_AHEAD = 15    # realtime: frames a pose or error may be ahead of the agent's wall-clock estimate
 
 
@@ -203,7 +203,10 @@ class Agent:
                 self.sent_cmd = (k, payload)
 
     def resend(self, k):
-        """Lockstep: the tracker re-sent the pose of frame k, which this robot has done: answer again."""
+        """Lockstep: the tracker re-sent the pose of frame k, which this robot has (or is) working on.
+
+        Its recent errors go out again (a neighbour may wait for one), and its command of k if done.
+        """
         self.duplicates += 1
         for payload in self.sent_errors:
             self.err_pub.put(payload)
@@ -217,8 +220,10 @@ class Agent:
             self.reject("no run" if b is None else "other run")
             return
         if not b.realtime:
-            if k != b.next_k:
-                if k == b.next_k - 1 and b.pending is None:
+            if k != b.next_k or b.pending is not None:
+                # a repeated pose of the frame in progress or of the one just done: the tracker heard
+                # nothing for a while, so say again what this robot sent for it
+                if k == b.next_k or (k == b.next_k - 1 and b.pending is None):
                     self.resend(k)
                 else:
                     self.reject("stale")

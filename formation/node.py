@@ -1,10 +1,11 @@
 """The thin Zenoh shell shared by every process: session, inbox, signals, liveliness.
 
 A process is a loop over events: subscriber callbacks (which run on Zenoh's
-threads) do nothing but push ``(tag, key, payload_bytes)`` onto one
-:class:`Inbox`; the main thread pops events and hands them to the role's pure
-logic. Sessions are always closed explicitly (an unclosed session can hang the
-interpreter at exit), and no process forks after opening one.
+threads) only check a message (size cap, then the wire decoder) and put it on
+the :class:`Inbox`, whose queues are all bounded; the main thread pops events
+and hands them to the role's pure logic. Sessions are always closed explicitly
+(an unclosed session can hang the interpreter at exit), and no process forks
+after opening one.
 """
 from __future__ import annotations
 
@@ -133,8 +134,8 @@ class Inbox:
             if decode is not None:
                 try:
                     value = decode(k, value)
-                except reject as r:
-                    count(str(r))
+                except Exception as r:      # noqa: BLE001 - nothing may raise out of a callback
+                    count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
                     return
             with lock:
                 if n[0] >= bound:
@@ -164,8 +165,8 @@ class Inbox:
             k = str(s.key_expr)
             try:
                 frame, value = decode(k, p.to_bytes())
-            except reject as r:
-                count(str(r))
+            except Exception as r:          # noqa: BLE001 - nothing may raise out of a callback
+                count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
                 return
             with lock:
                 cur = slots.get(k)
