@@ -117,7 +117,7 @@ class Agent:
             if run != self.run:
                 if self.busy():
                     self.reject("busy")
-                    self.ack(run, f"agent {self.id}: busy with run {self.run} (refusing run {run})")
+                    self.ack(run, f"agent {self.id}: busy with run {self.run} (refusing run {run})", busy=True)
                 else:
                     self.prepare(run, msg.cfg)
             elif self.brain is not None:
@@ -158,12 +158,12 @@ class Agent:
                                                       cap=wire.DATA_MAX, decode=self._error_decoder(j)))
         self.ack(run, None)
 
-    def ack(self, run, error):
+    def ack(self, run, error, busy=False):
         ident = node.identity("agent", self.id)
         if error is None:
             self.stats_pub.put(wire.encode_stats(run, "ready", ident))
         else:
-            self.stats_pub.put(wire.encode_stats(run, "error", ident, why=error))
+            self.stats_pub.put(wire.encode_stats(run, "error", ident, why=error, busy=busy))
 
     def teardown(self):
         node.close_quietly(*self.err_subs)

@@ -248,13 +248,15 @@ ROLES = ("agent", "tracker")
 
 
 class RunMsg(tuple):
-    """``(op, run, cfg, why)`` of a message on ``run``; ``cfg`` only for prepare, ``why`` for abort."""
+    """``(op, run, cfg, why, supervisor)`` of a message on ``run``: ``cfg`` and ``supervisor`` (the
+    name in its liveliness token, or None) only for prepare, ``why`` for abort."""
     __slots__ = ()
 
     op = property(lambda self: self[0])
     run = property(lambda self: self[1])
     cfg = property(lambda self: self[2])
     why = property(lambda self: self[3])
+    supervisor = property(lambda self: self[4])
 
 
 def _run_id(obj):
@@ -273,8 +275,8 @@ def _text(obj, key, optional=True):
     return v[:TEXT_MAX]
 
 
-def encode_prepare(run, cfg):
-    return _packer.pack({"r": run, "op": "prepare", "cfg": cfg})
+def encode_prepare(run, cfg, supervisor=None):
+    return _packer.pack({"r": run, "op": "prepare", "cfg": cfg, "s": supervisor})
 
 
 def encode_start(run):
@@ -299,7 +301,10 @@ def decode_run(payload) -> RunMsg:
     cfg = obj.get("cfg") if op == "prepare" else None
     if op == "prepare" and type(cfg) is not dict:
         raise Reject("bad cfg")
-    return RunMsg((op, run, cfg, _text(obj, "why") if op == "abort" else None))
+    sup = obj.get("s") if op == "prepare" else None
+    if sup is not None and (type(sup) is not str or len(sup) > RUN_ID_MAX):
+        raise Reject("bad s")
+    return RunMsg((op, run, cfg, _text(obj, "why") if op == "abort" else None, sup))
 
 
 def encode_perturb(run, seq, items):
@@ -347,7 +352,7 @@ def decode_config_reply(payload):
 _IDENTITY = {"pid": "int0", "host": "text"}
 STATS_SCHEMA = {
     "ready": {**_IDENTITY},
-    "error": {**_IDENTITY, "why": "text"},
+    "error": {**_IDENTITY, "why": "text", "busy": "bool"},     # busy: in another run, ask again later
     "stats": {**_IDENTITY, "published_msgs": "int0", "published_bytes": "int0", "links": "links",
               "lost": "int0", "rejected": "counts", "frames": "int0", "lat_err_ms": "floats",
               "duplicates": "int0", "superseded": "int0", "rejoined": "bool", "first_frame": "int0?"},

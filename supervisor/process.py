@@ -67,6 +67,7 @@ class Supervisor:
         self.perturb_pub = node.publisher(session, wire.perturb_key(fleet))
         root = wire.root(fleet)
         self.token = None
+        self.name = None                     # in the token alive/supervisor/<name>, once claimed
         self.lost_since = {}                 # participant -> perf_counter when its token went
         self.rejoining = set()               # robots (0-based) back after a loss, until their first command
         self.recovered_truth = 0
@@ -90,11 +91,12 @@ class Supervisor:
             raise FleetBusy(self._busy_message())
         me = f"{time.time_ns():020d}{uuid.uuid4().hex[:8]}"
         self.token = self.s.liveliness().declare_token(wire.alive_key(self.fleet, "supervisor", me))
+        self.name = me
         time.sleep(CLAIM_SETTLE)
         earlier = [o for o in self._supervisors(pattern) if o < me]
         if earlier:                          # started together: the earlier one keeps the fleet
             node.close_quietly(self.token)
-            self.token = None
+            self.token = self.name = None
             raise FleetBusy(self._busy_message())
 
     def _supervisors(self, pattern):
@@ -249,7 +251,12 @@ class Supervisor:
         """
         now = time.perf_counter()
         return [r["error"].get("why", "refused") for w in needed if "ready" not in (r := self.replies.get(w, {}))
-                and "error" in r and now - r["error"]["_t"] >= settle]
+                and "error" in r and not r["error"].get("busy") and now - r["error"]["_t"] >= settle]
+
+    def _busy(self, needed):
+        """Why participants that have not said ready are busy (another run, e.g. of a killed supervisor)."""
+        return [r["error"]["why"] for w in needed if "ready" not in (r := self.replies.get(w, {}))
+                and "error" in r and r["error"].get("busy")]
 
     def _check_errors(self, needed):
         bad = self._refusals(needed)
@@ -259,9 +266,10 @@ class Supervisor:
     # ------------------------------------------------------------ one run
     def _handshake(self, run, cfg, needed):
         """Prepare (until every participant is ready), then hand the tracker the perturbations."""
-        prepare = wire.encode_prepare(run, cfg)
+        prepare = wire.encode_prepare(run, cfg, self.name)
         self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
-                   PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready")),
+                   PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready"))
+                   + "".join(f" ({b})" for b in self._busy(needed)[:3]),
                    resend=lambda: self.run_pub.put(prepare))
         self._check_errors(needed)
         seq = uuid.uuid4().hex[:6]          # the tracker answers each perturb message by its seq
@@ -339,7 +347,13 @@ class Supervisor:
                        "P_ind": None, "P_form": None, "P_total": None, "frames": sc.frames, "robots": sc.m,
                        "mode": cfg["experiment"]["mode"], "events": self.events, "rejected_messages": None,
                        "config": cfg}
-        results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
+        try:
+            results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
+        except Exception as exc:             # e.g. the figures failed: the record and the summary still go out
+            summary.setdefault("degraded", []).append(f"writing the outputs failed: {exc!r}")
+            summary["complete"] = False
+            results.write_record(out_dir, self.recorder.rec)
+            results.write_summary(out_dir, summary)
         self.run, self.current, self.recorder, self.t_run = None, None, None, None
         if interrupted:
             raise KeyboardInterrupt

@@ -16,8 +16,8 @@ IDENT = {"role": "agent", "id": 2, "pid": 123, "host": "h"}
 
 def test_run_messages_round_trip_and_reject_junk():
     cfg = resolved()
-    assert wire.decode_run(wire.encode_prepare("abcd", cfg)) == ("prepare", "abcd", cfg, None)
-    assert wire.decode_run(wire.encode_start("abcd")) == ("start", "abcd", None, None)
+    assert wire.decode_run(wire.encode_prepare("abcd", cfg, "sup1")) == ("prepare", "abcd", cfg, None, "sup1")
+    assert wire.decode_run(wire.encode_start("abcd")) == ("start", "abcd", None, None, None)
     assert wire.decode_run(wire.encode_end("abcd")).op == "end"
     assert wire.decode_run(wire.encode_abort("abcd", "why")).why == "why"
     for bad in ({"r": "a", "op": "prepare"}, {"r": "a", "op": "prepare", "cfg": [1]}, {"r": 1, "op": "start"},

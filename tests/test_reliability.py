@@ -86,3 +86,10 @@ def test_second_supervisor_is_refused_and_the_first_unaffected(fleet, tmp_path):
     assert r["second_exit"] == 1
     assert f"fleet {fleet.fleet!r} already has a supervisor: run " in r["second_stderr"][0], r
     assert r["first_bit_identical"]
+
+
+def test_killed_supervisor_leaves_no_lock(tmp_path):
+    r = drills.drill_supervisor_killed(tmp_path)
+    assert r["second_exit"] == 0 and r["second_error"] is None, r
+    assert r["bit_identical"], r
+    assert all(r["alive"].values()), r["alive"]

@@ -295,6 +295,33 @@ def drill_two_supervisors(fleet, tmp):
             "first_bit_identical": same(got, reference(cfg, tmp / "two-ref"))}
 
 
+def drill_supervisor_killed(tmp):
+    """A supervisor SIGKILLed in a long lockstep run: the next supervisor gets the fleet (default timeouts)."""
+    fleet = Fleet(tmp, 4, f"relk{os.getpid()}")
+    try:
+        long, short = tmp / "killed.toml", tmp / "after.toml"
+        long.write_text(config_text(fleet.fleet, 600.0))
+        short.write_text(config_text(fleet.fleet, 2.0))
+        first = fleet.supervisor(long, tmp / "killed")
+        session = node.open_session(connect=[fleet.endpoint])
+        try:
+            current_run(session, fleet.fleet)
+            wait_frames(session, fleet.fleet, 30, 30)
+        finally:
+            session.close()
+        first.send_signal(signal.SIGKILL)
+        first.communicate(timeout=10)
+        t_kill = time.monotonic()
+        second = fleet.supervisor(short, tmp / "after")
+        out, err = second.communicate(timeout=120)
+        got = summary(tmp / "after")
+        return {"second_exit": second.returncode, "fleet_free_after_s": time.monotonic() - t_kill,
+                "second_error": got["error"], "bit_identical": same(got, reference(short, tmp / "after-ref")),
+                "alive": {n: p.poll() is None for n, p in fleet.procs.items()}}
+    finally:
+        fleet.stop()
+
+
 def measure(out_dir):
     tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-rel-"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -309,6 +336,7 @@ def measure(out_dir):
         res["rss_mb_end"] = fleet.rss()
     finally:
         fleet.stop()
+    res["supervisor_killed"] = drill_supervisor_killed(tmp)
     for drill in res.values():
         if isinstance(drill, dict):
             drill.pop("summary", None)

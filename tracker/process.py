@@ -33,6 +33,10 @@ START_LEAD = 0.2            # s between "start" and frame 0 in realtime
 SAMPLES_MAX = wire.SAMPLES_MAX
 RESEND_AFTER = 0.5          # s without a command before a lockstep frame is published again
 HISTORY_BYTES = 256 << 20   # truth payload bytes kept per run for the supervisor to collect
+PERTURB_MESSAGES_MAX = 1000  # perturb messages taken per run (each holds at most 10,000 items)
+#: s without any supervisor token after which a run whose supervisor is gone (killed) is stopped; longer
+#: than a router restart may take (the supervisor's grace for lost participants, 0.6 x the lockstep timeout)
+SUPERVISOR_GRACE = 1.2 * LOCKSTEP_TIMEOUT
 
 
 class Stop(Exception):
@@ -50,6 +54,7 @@ class Tracker:
         self.quit = False
         self.pose_pubs = []
         self.truth_pub = node.publisher(session, wire.truth_key(fleet))
+        self.run_pub = node.publisher(session, wire.run_key(fleet))
         self.stats_pub = node.publisher(session, wire.stats_key(fleet, "tracker", 0))
         self.history = []                   # truth payloads of the current (or last) run, by frame
         self.history_run = None
@@ -63,6 +68,10 @@ class Tracker:
                      self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd", cap=wire.DATA_MAX,
                                           decode=self._decode_cmd, latest=True)]
         self.history_q = session.declare_queryable(wire.truth_history_key(fleet), self._serve_history)
+        self.supervisors = set()            # supervisor tokens alive
+        self.run_supervisor = None          # the one that prepared the current run (None: unknown)
+        self.sup_gone_at = None             # when its token went
+        self.subs.append(self.inbox.watch_liveliness(session, wire.alive_key(fleet, "supervisor", "*"), "sup"))
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "tracker", 0))
         self.rejected = {}
 
@@ -131,6 +140,10 @@ class Tracker:
             if seq in self.perturb_seqs:     # a repeat of one already taken
                 self.send("perturb-ack", n=0, seq=seq)
                 return None
+            if len(self.perturb_seqs) >= PERTURB_MESSAGES_MAX:
+                self.reject("too many perturbations")
+                self.send("perturb-error", why=f"at most {PERTURB_MESSAGES_MAX} perturbation messages a run", seq=seq)
+                return None
             try:
                 items = perturbations_from(items, self.sc)
             except (KeyError, TypeError, ValueError, ArithmeticError) as exc:
@@ -146,9 +159,11 @@ class Tracker:
             if running:
                 self.reject("busy")
                 if run != self.run:
-                    self.send("error", run=run, why=f"tracker: busy with run {self.run} (refusing run {run})")
+                    self.send("error", run=run, why=f"tracker: busy with run {self.run} (refusing run {run})", busy=True)
             elif run != self.run or self.lab is None:
                 self.prepare(run, msg.cfg)
+                if self.run == run:
+                    self.run_supervisor = msg.supervisor
             else:
                 self.send("ready")
         elif run != self.run:
@@ -188,12 +203,32 @@ class Tracker:
             return None
         return value[1:]
 
+    def on_supervisor(self, key, alive):
+        name = key.rsplit("/", 1)[-1]
+        if alive:
+            self.supervisors.add(name)
+            if name == self.run_supervisor:
+                self.sup_gone_at = None
+        else:
+            self.supervisors.discard(name)
+            if name == self.run_supervisor and self.sup_gone_at is None:
+                self.sup_gone_at = time.perf_counter()
+
+    def check_supervisor(self):
+        """Stop a run whose supervisor is gone for good (killed), so the fleet is free for the next one."""
+        if self.sup_gone_at is not None and time.perf_counter() - self.sup_gone_at > SUPERVISOR_GRACE:
+            raise Stop(f"the supervisor is gone (its token for {SUPERVISOR_GRACE:g} s)")
+
     def handle(self, ev, running=True):
         """Non-command events during a run; raises Stop on abort or signal."""
         tag, _key, msg = ev
         if tag == "signal":
             self.quit = True
             raise Stop(f"tracker stopped by {_key}")
+        if tag == "sup":
+            self.on_supervisor(_key, msg)
+            self.check_supervisor()
+            return
         try:
             self.control(tag, msg, running)
         except Stop:
@@ -210,6 +245,8 @@ class Tracker:
         get = self.inbox.get
         t_start = time.perf_counter()
         for k in range(sc.frames):
+            if self.sup_gone_at is not None:
+                self.check_supervisor()
             q, z, ok = lab.frame(k)
             poses, truth = self.publish_frame(k, q, z, ok)
             t_pub = time.perf_counter()
@@ -221,6 +258,8 @@ class Tracker:
                 now = time.perf_counter()
                 ev = get(min(deadline, t_resend) - now)
                 if ev is None:
+                    if self.sup_gone_at is not None:
+                        self.check_supervisor()
                     now = time.perf_counter()
                     if now < deadline:
                         if now >= t_resend:          # nothing for a while: lost on the way? say it again
@@ -298,6 +337,8 @@ class Tracker:
                     self.handle(ev)
             if k == sc.frames:
                 break
+            if self.sup_gone_at is not None:
+                self.check_supervisor()
             if time.perf_counter() - deadline > dt:
                 late += 1
             if last_k >= 0:
@@ -315,6 +356,8 @@ class Tracker:
                 "loop_wall_s": time.perf_counter() - t0}
 
     def run_frames(self):
+        sup = self.run_supervisor
+        self.sup_gone_at = None if sup is None or sup in self.supervisors else time.perf_counter()
         try:
             if self.sc.cfg["experiment"]["mode"] == "realtime":
                 result = self.run_realtime()
@@ -322,6 +365,8 @@ class Tracker:
                 result = self.run_lockstep()
         except Stop as stop:
             result = {"error": str(stop), "frames_done": None, "lat_cmd_ms": []}
+            if str(stop).startswith("the supervisor is gone"):     # free the agents too
+                self.run_pub.put(wire.encode_abort(self.run, str(stop)))
         result["perturbations_applied"] = self.lab.applied
         for why, n in self.inbox.take_dropped().items():
             self.rejected[why] = self.rejected.get(why, 0) + n
@@ -343,6 +388,9 @@ class Tracker:
             if tag == "cmd":
                 self.reject("no run")
                 continue
+            if tag == "sup":
+                self.on_supervisor(ev[1], ev[2])
+                continue
             try:
                 start = self.control(tag, ev[2], running=False)
             except Exception as exc:            # never out of a handler: counted, the loop goes on
@@ -353,7 +401,8 @@ class Tracker:
         return 0
 
     def close(self):
-        node.close_quietly(*self.subs, self.history_q, *self.pose_pubs, self.truth_pub, self.stats_pub, self.token)
+        node.close_quietly(*self.subs, self.history_q, *self.pose_pubs, self.truth_pub, self.run_pub, self.stats_pub,
+                           self.token)
 
 
 def main(args):
