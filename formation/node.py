@@ -27,6 +27,7 @@ _log_done = False
 
 RETRY_INIT_MS = 100
 RETRY_MAX_MS = 400
+ROUTER_CLOSE_TIMEOUT = 5.0   # s
 
 
 def config(mode="peer", connect=(), listen=()) -> zenoh.Config:
@@ -58,6 +59,9 @@ def open_session(connect=(), listen=(), mode="client") -> zenoh.Session:
 
 #: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
 FIFO_BOUND = 4096
+#: frames a "latest" subscription keeps queued per key: a receiver one frame behind still handles
+#: both, and anything older is superseded
+LATEST_DEPTH = 2
 
 
 class Inbox:
@@ -67,9 +71,9 @@ class Inbox:
 
     * FIFO (control plane, errors, the record): at most ``bound`` events queued; beyond that a
       message is dropped and counted as ``"overflow"``;
-    * latest (poses, commands: state): one slot per key holding the newest message by frame;
-      a newer frame supersedes the queued one (counted in :attr:`superseded`), an older or equal
-      one is dropped as ``"stale"`` while a newer is queued.
+    * latest (poses, commands: state): per key, the newest :data:`LATEST_DEPTH` frames wait, in
+      order; a newer frame supersedes the oldest beyond that (counted in :attr:`superseded`), and
+      one not newer than the newest queued is dropped as ``"stale"``.
 
     Payloads over the subscription's ``cap`` (bytes) are dropped unread (``"oversized"``). With a
     ``decode(key, bytes)`` the callback validates the message (raising :class:`wire.Reject`, counted
@@ -107,13 +111,13 @@ class Inbox:
         """Subscriber whose samples arrive as ``(tag, key, value)``.
 
         ``value`` is the payload bytes, or ``decode(key, bytes)`` when given. ``latest``: decode
-        returns ``(frame, value)`` and only the newest frame per key waits in the queue.
+        returns ``(frame, value)`` and only the newest frames per key wait in the queue.
         """
         put = self.q.put
         count = self.count
         reject = wire.Reject
         if latest:
-            return session.declare_subscriber(key, self._latest(tag, cap, decode))
+            return session.declare_subscriber(key, self._latest(tag, cap, decode, LATEST_DEPTH))
         n = [0]
         lock = threading.Lock()
 
@@ -149,11 +153,11 @@ class Inbox:
                 put((tag, k, None, take_one(value)))
         return session.declare_subscriber(key, on_sample)
 
-    def _latest(self, tag, cap, decode):
+    def _latest(self, tag, cap, decode, depth):
         put = self.q.put
         count = self.count
         reject = wire.Reject
-        slots = {}
+        slots = {}                 # key -> [(frame, value), ...], oldest first, at most depth
         lock = threading.Lock()
         inbox = self
 
@@ -169,21 +173,31 @@ class Inbox:
                 count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
                 return
             with lock:
-                cur = slots.get(k)
-                if cur is None:
-                    slots[k] = (frame, value)
-                elif frame > cur[0]:
-                    slots[k] = (frame, value)
-                    inbox.superseded += 1
-                    return
-            if cur is None:
-                put((tag, k, None, lambda: _take(k)))
-            else:
+                q = slots.get(k)
+                if q is None:
+                    q = slots[k] = []
+                if q and frame <= q[-1][0]:
+                    stale = True
+                else:
+                    stale = False
+                    q.append((frame, value))
+                    fresh = len(q) == 1
+                    if len(q) > depth:
+                        del q[0]
+                        inbox.superseded += 1
+            if stale:
                 count("stale")
+            elif fresh:
+                put((tag, k, None, lambda: _take(k)))
 
         def _take(k):
             with lock:
-                return slots.pop(k)[1]
+                q = slots[k]
+                value = q.pop(0)[1]
+                more = bool(q)
+            if more:                        # the next one waits behind whatever came meanwhile
+                put((tag, k, None, lambda: _take(k)))
+            return value
         return on_sample
 
     def watch_liveliness(self, session, key, tag, bound=FIFO_BOUND):
@@ -265,5 +279,13 @@ def run_router(listen, connect=()):
             if ev and ev[0] == "signal":
                 break
     finally:
-        session.close()
+        # closing a router with clients still reconnecting can take long: bounded, then leave anyway
+        closer = threading.Thread(target=session.close, daemon=True)
+        closer.start()
+        closer.join(ROUTER_CLOSE_TIMEOUT)
+        if closer.is_alive():
+            print(f"formation router: session did not close within {ROUTER_CLOSE_TIMEOUT:g} s; exiting",
+                  file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(0)
     return 0

@@ -121,15 +121,16 @@ def test_latest_slot_keeps_the_newest_frame_and_never_an_oversized_or_future_one
     inbox, s = node.Inbox(), _Session()
     inbox.subscribe(s, "k", "pose", cap=wire.DATA_MAX, decode=_pose_decoder, latest=True)
     pose = lambda k: wire.encode_pose("r1", k, 1, (0.0, 0.0, 0.0), True, 0.0)  # noqa: E731
-    for k in (3, 1, 5, 4):
+    for k in (3, 1, 5, 4, 7):
         s.cb(_Sample("k", pose(k)))
     s.cb(_Sample("k", pose(2 ** 62)))                    # beyond the run: never reaches the slot
     s.cb(_Sample("k", b"\x00" * 900_000))                 # oversized: dropped unread
-    assert inbox.get(0) == ("pose", "k", 5) and inbox.get(0) is None
-    assert inbox.superseded == 1
+    assert node.LATEST_DEPTH == 2
+    assert inbox.get(0) == ("pose", "k", 5) and inbox.get(0) == ("pose", "k", 7) and inbox.get(0) is None
+    assert inbox.superseded == 1                          # 3, by 5 and 7
     assert inbox.take_dropped() == {"stale": 2, "beyond the run": 1, "oversized": 1}
-    s.cb(_Sample("k", pose(6)))                           # after the slot was taken, the next one queues again
-    assert inbox.get(0) == ("pose", "k", 6)
+    s.cb(_Sample("k", pose(8)))                           # after the slot was emptied, the next one queues again
+    assert inbox.get(0) == ("pose", "k", 8)
 
 
 def test_fifo_subscription_is_bounded_and_a_flood_of_junk_never_queues():
