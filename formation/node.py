@@ -57,6 +57,8 @@ def open_session(connect=(), listen=(), mode="client") -> zenoh.Session:
     return zenoh.open(config(mode, connect, listen))
 
 
+_TAKE = object()   # marks a queued event whose value is taken from its subscription's bounded queue
+
 #: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
 FIFO_BOUND = 4096
 #: frames a "latest" subscription keeps queued per key: a receiver one frame behind still handles
@@ -103,7 +105,7 @@ class Inbox:
             ev = self.q.get(timeout=timeout) if timeout is None or timeout > 0 else self.q.get_nowait()
         except queue.Empty:
             return None
-        if len(ev) == 4:                      # (tag, key, None, take): the value is taken from its queue
+        if len(ev) == 4 and ev[2] is _TAKE:   # (tag, key, _TAKE, take): the value is taken from its queue
             return ev[0], ev[1], ev[3]()
         return ev
 
@@ -150,7 +152,7 @@ class Inbox:
             if full:
                 count("overflow")
             else:
-                put((tag, k, None, take_one(value)))
+                put((tag, k, _TAKE, take_one(value)))
         return session.declare_subscriber(key, on_sample)
 
     def _latest(self, tag, cap, decode, depth):
@@ -188,7 +190,7 @@ class Inbox:
             if stale:
                 count("stale")
             elif fresh:
-                put((tag, k, None, lambda: _take(k)))
+                put((tag, k, _TAKE, lambda: _take(k)))
 
         def _take(k):
             with lock:
@@ -196,7 +198,7 @@ class Inbox:
                 value = q.pop(0)[1]
                 more = bool(q)
             if more:                        # the next one waits behind whatever came meanwhile
-                put((tag, k, None, lambda: _take(k)))
+                put((tag, k, _TAKE, lambda: _take(k)))
             return value
         return on_sample
 
@@ -222,7 +224,7 @@ class Inbox:
             if full:
                 self.count("overflow")
             else:
-                put((tag, str(s.key_expr), None, take_one(s.kind == alive)))
+                put((tag, str(s.key_expr), _TAKE, take_one(s.kind == alive)))
         return session.liveliness().declare_subscriber(key, on_sample, history=True)
 
     def on_signals(self):

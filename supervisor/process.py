@@ -80,9 +80,13 @@ class Supervisor:
                      self.inbox.watch_liveliness(session, f"{root}/alive/**", "alive")]
         self.queryable = session.declare_queryable(wire.config_key(fleet), self._serve_config)
         self.t_run = None
+        self.mcap = False                    # --mcap: run.mcap next to each record
+        self.live = None                     # --foxglove: a formation.live.LiveView
 
     def close(self):
         node.close_quietly(*self.subs, self.queryable, self.run_pub, self.perturb_pub, self.token)
+        if self.live is not None:
+            self.live.close()
 
     def claim(self):
         """Become this fleet's only supervisor, or raise FleetBusy naming the run in progress."""
@@ -196,9 +200,12 @@ class Supervisor:
                     self.duplicates += 1
                 else:
                     self.reject(why)
-            elif self.rejoining and i in self.rejoining:
-                self.rejoining.discard(i)
-                self._event(f"robot {i + 1} commands resumed at frame {k}", frame=k)
+            else:
+                if self.live is not None:
+                    self.live.on_cmd(self.recorder.rec, i, k)
+                if self.rejoining and i in self.rejoining:
+                    self.rejoining.discard(i)
+                    self._event(f"robot {i + 1} commands resumed at frame {k}", frame=k)
         elif tag == "truth":
             k, q, z, ok, _ts = value
             why = self.recorder.on_truth(k, q, z, ok)
@@ -207,6 +214,8 @@ class Supervisor:
                     self.duplicates += 1
                 else:
                     self.reject(why)
+            elif self.live is not None:
+                self.live.on_truth(self.recorder.rec, k, self.events)
         elif tag == "stats":
             msg = value
             if msg["r"] != self.run:
@@ -303,6 +312,8 @@ class Supervisor:
         self.recorder = Recorder(sc)
         self.inbox.take_dropped()
         self.run, self.current = run, (run, cfg)
+        if self.live is not None:
+            self.live.begin(sc, run)
         t_wall = time.perf_counter()
         error = None
         tracker_done = {}
@@ -348,12 +359,17 @@ class Supervisor:
                        "mode": cfg["experiment"]["mode"], "events": self.events, "rejected_messages": None,
                        "config": cfg}
         try:
-            results.write_all(out_dir, self.recorder.rec, summary)     # whatever happened, keep what was recorded
+            results.write_all(out_dir, self.recorder.rec, summary, mcap=self.mcap)   # whatever happened, keep the record
         except Exception as exc:             # e.g. the figures failed: the record and the summary still go out
             summary.setdefault("degraded", []).append(f"writing the outputs failed: {exc!r}")
             summary["complete"] = False
             results.write_record(out_dir, self.recorder.rec)
             results.write_summary(out_dir, summary)
+        if self.live is not None:
+            try:
+                self.live.end(summary)
+            except Exception as exc:
+                self.events.append({"wall_s": None, "event": f"live view end failed: {exc!r}"})
         self.run, self.current, self.recorder, self.t_run = None, None, None, None
         if interrupted:
             raise KeyboardInterrupt
@@ -512,6 +528,11 @@ def main(args):
             print(f"formation supervisor: error: {exc}", file=sys.stderr)
             return 1
         sup.inbox.on_signals()
+        sup.mcap = args.mcap
+        if args.foxglove:
+            from formation import live
+            sup.live = live.LiveView(args.foxglove)
+            sup.log(f"Foxglove live view on {sup.live.url} (Foxglove: open connection, Foxglove WebSocket)")
         if "sweep" not in raw:
             sup.log(f"run {cfg['experiment']['name']!r}: {scenario.frame_count(cfg)} frames, "
                     f"{cfg['trajectory']['robots']} robots, {cfg['experiment']['mode']}")
