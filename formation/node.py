@@ -61,9 +61,9 @@ _TAKE = object()   # marks a queued event whose value is taken from its subscrip
 
 #: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
 FIFO_BOUND = 4096
-#: frames a "latest" subscription keeps queued per key: a receiver one frame behind still handles
-#: both, and anything older is superseded
-LATEST_DEPTH = 2
+#: frames a "latest" subscription keeps queued per key: a receiver stalled for up to this many
+#: frames (a loaded machine) still handles every one in order; anything older is superseded
+LATEST_DEPTH = 8
 
 
 class Inbox:
@@ -277,7 +277,9 @@ def run_router(listen, connect=()):
           + (f", linked to {', '.join(connect)}" if connect else ""), flush=True)
     try:
         while True:
-            ev = inbox.get()
+            # never an unbounded wait: a signal delivered to one of Zenoh's threads only sets Python's
+            # flag, which the main thread sees when its wait returns
+            ev = inbox.get(0.5)
             if ev and ev[0] == "signal":
                 break
     finally:

@@ -1,9 +1,11 @@
 """What a run's summary says about its own health (no I/O).
 
 A run is ``complete`` only when the record holds every frame of every robot, no
-participant failed or went missing, and nothing degraded it. Whatever kept it
-from that is listed in ``degraded``, one reason per entry. Indicators computed
-over an empty record are null, never 0.0.
+participant failed or went missing, no robot was stopped and no message was
+rejected. Whatever kept it from that is listed in ``degraded``, one reason per
+entry. (Realtime timing, late frames and commands after their frame, is in the
+summary's ``tracker`` figures: it does not degrade the record.) Indicators
+computed over an empty record are null, never 0.0.
 """
 from __future__ import annotations
 
@@ -31,10 +33,6 @@ def degraded(summary: dict, have_truth) -> list[str]:
     tr = summary.get("tracker") or {}
     if tr.get("watchdog_stops"):
         out.append(f"the watchdog stopped a robot {tr['watchdog_stops']} time(s) (commands ceased)")
-    if tr.get("missing_cmds"):
-        out.append(f"{tr['missing_cmds']} command(s) missed their frame at the tracker")
-    if tr.get("late_frames"):
-        out.append(f"{tr['late_frames']} frame(s) published late by the tracker")
     if summary.get("rejected_messages"):
         reasons = summary.get("rejected_by_reason") or {}
         top = ", ".join(f"{why}: {n}" for why, n in sorted(reasons.items(), key=lambda x: -x[1])[:5])

@@ -117,20 +117,27 @@ def _pose_decoder(_key, payload):
     return k, k
 
 
-def test_latest_slot_keeps_the_newest_frame_and_never_an_oversized_or_future_one():
+def test_latest_slot_keeps_the_newest_frames_and_never_an_oversized_or_future_one():
     inbox, s = node.Inbox(), _Session()
     inbox.subscribe(s, "k", "pose", cap=wire.DATA_MAX, decode=_pose_decoder, latest=True)
     pose = lambda k: wire.encode_pose("r1", k, 1, (0.0, 0.0, 0.0), True, 0.0)  # noqa: E731
-    for k in (3, 1, 5, 4, 7):
+    depth = node.LATEST_DEPTH
+    frames = list(range(10, 10 + depth + 2))             # two more than the slot keeps
+    for k in frames[:3]:
+        s.cb(_Sample("k", pose(k)))
+    s.cb(_Sample("k", pose(frames[1])))                  # not newer than the newest queued: stale
+    for k in frames[3:]:
         s.cb(_Sample("k", pose(k)))
     s.cb(_Sample("k", pose(2 ** 62)))                    # beyond the run: never reaches the slot
     s.cb(_Sample("k", b"\x00" * 900_000))                 # oversized: dropped unread
-    assert node.LATEST_DEPTH == 2
-    assert inbox.get(0) == ("pose", "k", 5) and inbox.get(0) == ("pose", "k", 7) and inbox.get(0) is None
-    assert inbox.superseded == 1                          # 3, by 5 and 7
-    assert inbox.take_dropped() == {"stale": 2, "beyond the run": 1, "oversized": 1}
-    s.cb(_Sample("k", pose(8)))                           # after the slot was emptied, the next one queues again
-    assert inbox.get(0) == ("pose", "k", 8)
+    got = []
+    while (ev := inbox.get(0)) is not None:
+        got.append(ev[2])
+    assert got == frames[2:]                              # the newest `depth`, in order
+    assert inbox.superseded == 2
+    assert inbox.take_dropped() == {"stale": 1, "beyond the run": 1, "oversized": 1}
+    s.cb(_Sample("k", pose(50)))                          # after the slot was emptied, the next one queues again
+    assert inbox.get(0) == ("pose", "k", 50)
 
 
 def test_fifo_subscription_is_bounded_and_a_flood_of_junk_never_queues():
