@@ -483,16 +483,29 @@ def truth_history_key(fleet):
 HISTORY_MAX_FRAMES = 10_000    # frames one history request may ask for
 
 
-def encode_history_request(run, first, last):
-    """Ask the tracker for the truth of frames ``first..last`` (inclusive) of a run."""
-    return _packer.pack({"r": run, "from": int(first), "to": int(last)})
+def encode_history_request(run, first, last, what="truth"):
+    """Ask the tracker for the ``truth`` messages (or the ``cmd`` messages it applied) of frames
+    ``first..last`` (inclusive) of a run."""
+    return _packer.pack({"r": run, "from": int(first), "to": int(last), "what": what})
 
 
 def decode_history_request(payload):
-    """-> ``(run, first, last)`` with ``0 <= first <= last < first + HISTORY_MAX_FRAMES``."""
+    """-> ``(run, first, last, what)`` with ``0 <= first <= last < first + HISTORY_MAX_FRAMES``."""
     obj = unpack(payload, 1024)
     run = _run_id(obj)
     first, last = _int(obj, "from"), _int(obj, "to")
     if not 0 <= first <= last < first + HISTORY_MAX_FRAMES:
         raise Reject("bad range")
-    return run, first, last
+    what = obj.get("what", "truth")
+    if what not in ("truth", "cmd"):
+        raise Reject("bad what")
+    return run, first, last, what
+
+
+def decode_cmd_any(payload, run, m, frames=None):
+    """A command whose robot is named only in the payload (a history reply) -> as :func:`decode_cmd_on`."""
+    obj = unpack(payload, DATA_MAX)
+    robot = obj.get("i")
+    if type(robot) is not int or not 1 <= robot <= m:
+        raise Reject("wrong robot")
+    return (robot - 1, *decode_cmd(payload, run, robot, frames))

@@ -71,6 +71,7 @@ class Supervisor:
         self.lost_since = {}                 # participant -> perf_counter when its token went
         self.rejoining = set()               # robots (0-based) back after a loss, until their first command
         self.recovered_truth = 0
+        self.recovered_cmds = 0
         self.duplicates = 0
         self.subs = [self.inbox.subscribe(session, f"{root}/stats/**", "stats", cap=wire.STATS_MAX,
                                           decode=lambda k, b: wire.decode_stats(b, k)),
@@ -309,6 +310,7 @@ class Supervisor:
         run = uuid.uuid4().hex[:8]
         self.replies, self.rejected, self.events = {}, {}, []
         self.lost_since, self.rejoining, self.recovered_truth, self.duplicates = {}, set(), 0, 0
+        self.recovered_cmds = 0
         self.recorder = Recorder(sc)
         self.inbox.take_dropped()
         self.run, self.current = run, (run, cfg)
@@ -337,6 +339,7 @@ class Supervisor:
         if not interrupted:
             try:
                 self.collect_truth(run)
+                self.collect_cmds(run)
             except Exception as exc:
                 self.events.append({"wall_s": None, "event": f"collecting missed truth failed: {exc!r}"})
 
@@ -451,6 +454,33 @@ class Supervisor:
             self.events.append({"wall_s": None, "event": f"{self.recovered_truth} truth frame(s) missed on the wire "
                                                          "were collected from the tracker"})
 
+    def collect_cmds(self, run):
+        """Ask the tracker for the commands it applied that the record misses (lost on the way here)."""
+        rec = self.recorder
+        rows = (~rec.have_cmd).any(axis=1).nonzero()[0]
+        if rows.size == 0:
+            return
+        key = wire.truth_history_key(self.fleet)
+        m, frames = rec.sc.m, rec.sc.frames
+        got = 0
+        for first in range(int(rows[0]), int(rows[-1]) + 1, wire.HISTORY_MAX_FRAMES):
+            last = min(int(rows[-1]), first + wire.HISTORY_MAX_FRAMES - 1)
+            for reply in self.s.get(key, payload=wire.encode_history_request(run, first, last, "cmd"), timeout=5.0,
+                                    consolidation=node.zenoh.ConsolidationMode.NONE):
+                if reply.ok is None:
+                    continue
+                try:
+                    i, k, v, w, p, x, _ts = wire.decode_cmd_any(reply.ok.payload.to_bytes(), run, m, frames)
+                except wire.Reject as r:
+                    self.reject(str(r))
+                    continue
+                if rec.on_cmd(i, k, v, w, p, x) is None:
+                    got += 1
+        self.recovered_cmds += got
+        if got:
+            self.events.append({"wall_s": None, "event": f"{got} command(s) missed on the wire were collected "
+                                                         "from the tracker"})
+
     def _summary(self, sc, needed, done, error, wall, total):
         agent_stats = {w[1]: self.replies.get(w, {}).get("stats", {}) for w in needed if w[0] == "agent"}
         for why, n in self.inbox.take_dropped().items():
@@ -492,6 +522,7 @@ class Supervisor:
             "total_time_s": total,
             "frames_per_s": sc.frames / wall if wall and not error else None,
             "reliability": {"recovered_truth_frames": self.recovered_truth,
+                            "recovered_commands": self.recovered_cmds,
                             "duplicates_dropped": self.duplicates + int(done.get("duplicates") or 0)
                             + sum(int(s.get("duplicates") or 0) for s in agent_stats.values()),
                             "resent_frames": done.get("resent_frames"),

@@ -19,6 +19,7 @@ def test_run_messages_round_trip_and_reject_junk():
     assert wire.decode_run(wire.encode_prepare("abcd", cfg, "sup1")) == ("prepare", "abcd", cfg, None, "sup1")
     assert wire.decode_run(wire.encode_start("abcd")) == ("start", "abcd", None, None, None)
     assert wire.decode_run(wire.encode_end("abcd")).op == "end"
+    assert wire.decode_history_request(wire.encode_history_request("r1", 3, 9, "cmd")) == ("r1", 3, 9, "cmd")
     assert wire.decode_run(wire.encode_abort("abcd", "why")).why == "why"
     for bad in ({"r": "a", "op": "prepare"}, {"r": "a", "op": "prepare", "cfg": [1]}, {"r": 1, "op": "start"},
                 {"r": "a", "op": "jump"}, {"r": "a" * 65, "op": "end"}, {"r": "a", "op": "abort", "why": 3}):

@@ -57,6 +57,7 @@ class Tracker:
         self.run_pub = node.publisher(session, wire.run_key(fleet))
         self.stats_pub = node.publisher(session, wire.stats_key(fleet, "tracker", 0))
         self.history = []                   # truth payloads of the current (or last) run, by frame
+        self.cmd_history = {}               # (k, robot0) -> payload of each command applied
         self.history_run = None
         self.history_bytes = 0
         self.resent_frames = 0
@@ -88,7 +89,7 @@ class Tracker:
         if run is None or sc is None:
             raise wire.Reject("no run")
         i, k, v, w, _p, _x, _ts = wire.decode_cmd_on(key, payload, run, sc.m, sc.frames)
-        return k, (run, i, k, v, w)
+        return k, (run, i, k, v, w, payload)
 
     def _serve_history(self, query):
         """On Zenoh's thread: reply with the kept truth messages of the frames asked for."""
@@ -96,14 +97,19 @@ class Tracker:
             payload = query.payload
             if payload is None or len(payload) > 1024:
                 return
-            run, first, last = wire.decode_history_request(payload.to_bytes())
-            hist = self.history
+            run, first, last, what = wire.decode_history_request(payload.to_bytes())
             if run != self.history_run:
                 return
             key = wire.truth_history_key(self.fleet)
-            for k in range(first, min(last + 1, len(hist))):
-                if hist[k] is not None:
-                    query.reply(key, hist[k])
+            if what == "truth":
+                hist = self.history
+                for k in range(first, min(last + 1, len(hist))):
+                    if hist[k] is not None:
+                        query.reply(key, hist[k])
+            else:
+                for (k, _i), cmd in list(self.cmd_history.items()):
+                    if first <= k <= last:
+                        query.reply(key, cmd)
         except Exception:               # a bad request gets no reply (and never reaches the main loop)
             self.inbox.count("bad history request")
 
@@ -120,6 +126,7 @@ class Tracker:
         self.inbox.superseded = 0
         self.resent_frames = self.duplicates = 0
         self.history, self.history_run, self.history_bytes = [None] * sc.frames, run, 0
+        self.cmd_history = {}
         self.sc, self.rejected, self.perturb_seqs = sc, {}, set()
         self.run = run
         self.lab = Lab(self.sc)
@@ -201,7 +208,13 @@ class Tracker:
         if value[0] != self.run:
             self.reject("other run")
             return None
-        return value[1:]
+        return value[1:5]
+
+    def keep_cmd(self, value):
+        """Keep an applied command for the supervisor to collect if its copy was lost."""
+        if self.history_bytes < HISTORY_BYTES:
+            self.cmd_history[(value[2], value[1])] = value[5]
+            self.history_bytes += len(value[5])
 
     def on_supervisor(self, key, alive):
         name = key.rsplit("/", 1)[-1]
@@ -284,6 +297,7 @@ class Tracker:
                     self.reject("stale")
                     continue
                 t_resend = time.perf_counter() + RESEND_AFTER
+                self.keep_cmd(ev[2])
                 have[i] = True
                 v[i], w[i] = vi, wi
                 n += 1
@@ -316,6 +330,7 @@ class Tracker:
                 return
             applied_k[i] = kc
             lab.command(i, vi, wi, now - t0)
+            self.keep_cmd(ev[2])
             if kc == last_k:
                 got[i] = True
             sent = t_pub.get(kc)
