@@ -2,7 +2,7 @@
 
 Inputs:  ``formation/<fleet>/run`` (prepare/start/end/abort), ``robot/<i>/pose``,
          ``robot/<j>/error`` for each j the robot receives from (this run's topology).
-Outputs: ``robot/<i>/error``, ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
+Outputs: ``robot/<i>/error`` (errors, and hold markers with the event trigger in lockstep), ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
          token ``alive/agent/<i>``.
 
 Reliability: the pose is state (only the newest queued frame waits); a pose or error is
@@ -59,6 +59,8 @@ class Agent:
         self.published_msgs = 0
         self.published_bytes = 0
         self.duplicates = 0
+        self.hold_msgs = 0
+        self.hold_bytes = 0
         self.lat_err = []
         self.inbox.take_dropped()
         self.inbox.superseded = 0
@@ -83,7 +85,7 @@ class Agent:
             run = self.run
             if run is None:
                 raise wire.Reject("no run")
-            return run, wire.decode_error(payload, run, j + 1, self.frames), len(payload)
+            return run, wire.decode_exchange(payload, run, j + 1, self.frames), len(payload)
         return decode
 
     def rejoin(self):
@@ -183,6 +185,8 @@ class Agent:
             links=[[j + 1, b.link_msgs[j], b.link_bytes[j]] for j in b.nbrs],
             lost=b.lost_msgs, rejected=self.rejected,
             frames=b.next_k if not b.realtime else b.last_pose_k + 1,
+            hold_msgs=self.hold_msgs, hold_bytes=self.hold_bytes,
+            hold_links=[[j + 1, b.hold_msgs[j], b.hold_bytes[j]] for j in b.nbrs],
             lat_err_ms=self.lat_err, duplicates=self.duplicates, superseded=self.inbox.superseded,
             rejoined=self.rejoined, first_frame=self.first_frame))
 
@@ -196,6 +200,12 @@ class Agent:
                 self.published_msgs += 1
                 self.published_bytes += len(payload)
                 self.sent_errors.append(payload)
+            elif out[0] == "hold":
+                payload = wire.encode_hold(self.run, out[1], self.id)
+                self.err_pub.put(payload)
+                self.hold_msgs += 1
+                self.hold_bytes += len(payload)
+                self.sent_errors.append(payload)     # a waiting neighbour may need the marker again
             else:
                 _, k, v, w, pose, xi = out
                 payload = wire.encode_cmd(self.run, k, self.id, v, w, pose, xi, ts)
@@ -266,7 +276,7 @@ class Agent:
         if k > limit:
             self.reject("future")
             return
-        if len(self.lat_err) < LATENCY_SAMPLES_MAX:
+        if ts is not None and len(self.lat_err) < LATENCY_SAMPLES_MAX:
             self.lat_err.append(1000.0 * (time.time() - ts))
         outputs, why = b.on_error(j, k, xi, size)
         if why:

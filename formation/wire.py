@@ -3,7 +3,8 @@
 Keys (DESIGN section 8), ``<i>`` the 1-based robot id::
 
     formation/<fleet>/robot/<i>/pose     tracker -> agent i      POSE
-    formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k)
+    formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k), or HOLD (event trigger,
+                                                                 lockstep): nothing published at frame k
     formation/<fleet>/robot/<i>/cmd      agent i -> tracker      CMD    (v, omega), and for the
                                                                  record the pose used and xi_i(k)
     formation/<fleet>/truth              tracker -> supervisor   TRUTH  true and measured poses
@@ -103,6 +104,12 @@ def encode_error(run, k, i, xi, ts):
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
+def encode_hold(run, k, i):
+    """Hold marker of frame k on ``robot/<i>/error``: robot i published no error at k (event trigger,
+    lockstep only; see :mod:`formation.exchange`). Just ``r``, ``k`` and ``i``."""
+    return _packer.pack({"r": run, "k": k, "i": i})
+
+
 def encode_cmd(run, k, i, v, w, pose, xi, ts):
     """Command of frame k, with the pose the agent used and its own xi(k) for the record."""
     return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(w),
@@ -119,6 +126,11 @@ def encode_truth(run, k, q, z, ok, ts):
 def error_size(run, k) -> int:
     """Exact payload size (bytes) of an error message of frame k (floats are always float64)."""
     return len(encode_error(run, k, 1, (0.0, 0.0, 0.0, 0.0), 0.0))
+
+
+def hold_size(run, k, i=1) -> int:
+    """Exact payload size (bytes) of a hold marker of frame k from robot i."""
+    return len(encode_hold(run, k, i))
 
 
 # ---------------------------------------------------------------- decode
@@ -190,6 +202,18 @@ def decode_error(payload, run, robot, frames=None):
     """-> ``(k, [ex, ey, ex', ey'], ts)``."""
     obj = unpack(payload, DATA_MAX)
     k = _header(obj, run, robot, frames)
+    return k, _floats(obj, "x", 4), _float(obj, "ts")
+
+
+def decode_exchange(payload, run, robot, frames=None):
+    """A message on ``robot/<i>/error``: an error or a hold marker.
+
+    -> ``(k, xi4, ts)`` for an error, ``(k, None, None)`` for a hold marker (exactly r, k, i).
+    """
+    obj = unpack(payload, DATA_MAX)
+    k = _header(obj, run, robot, frames)
+    if "x" not in obj and len(obj) == 3:
+        return k, None, None
     return k, _floats(obj, "x", 4), _float(obj, "ts")
 
 
@@ -355,7 +379,8 @@ STATS_SCHEMA = {
     "error": {**_IDENTITY, "why": "text", "busy": "bool"},     # busy: in another run, ask again later
     "stats": {**_IDENTITY, "published_msgs": "int0", "published_bytes": "int0", "links": "links",
               "lost": "int0", "rejected": "counts", "frames": "int0", "lat_err_ms": "floats",
-              "duplicates": "int0", "superseded": "int0", "rejoined": "bool", "first_frame": "int0?"},
+              "duplicates": "int0", "superseded": "int0", "rejoined": "bool", "first_frame": "int0?",
+              "hold_msgs": "int0", "hold_bytes": "int0", "hold_links": "links"},
     "done": {**_IDENTITY, "error": "text?", "frames_done": "int0?", "lat_cmd_ms": "floats",
              "loop_wall_s": "float?", "late_frames": "int0", "missing_cmds": "int0", "watchdog_stops": "int0",
              "missing_robots": "intlist", "perturbations_applied": "applied", "rejected": "counts",
