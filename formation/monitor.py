@@ -187,11 +187,11 @@ def _current_run(session, fleet, meter):
         if reply.ok is None:
             continue
         try:
-            msg = wire.unpack(reply.ok.payload.to_bytes())
-            if msg.get("r") and isinstance(msg.get("cfg"), dict):
+            found = wire.decode_config_reply(reply.ok.payload.to_bytes())
+            if found is not None:
                 from .config import from_wire
-                sc = build(from_wire(msg["cfg"]))
-                meter.run = msg["r"]
+                sc = build(from_wire(found[1]))
+                meter.run = found[0]
                 meter.edges = [tuple(int(x) for x in e.split("->")) for e in edges(sc.A)]
                 return
         except Exception:          # a bad answer leaves the links unknown, the rest still works

@@ -1,10 +1,11 @@
 """The thin Zenoh shell shared by every process: session, inbox, signals, liveliness.
 
 A process is a loop over events: subscriber callbacks (which run on Zenoh's
-threads) do nothing but push ``(tag, key, payload_bytes)`` onto one
-:class:`Inbox`; the main thread pops events and hands them to the role's pure
-logic. Sessions are always closed explicitly (an unclosed session can hang the
-interpreter at exit), and no process forks after opening one.
+threads) only check a message (size cap, then the wire decoder) and put it on
+the :class:`Inbox`, whose queues are all bounded; the main thread pops events
+and hands them to the role's pure logic. Sessions are always closed explicitly
+(an unclosed session can hang the interpreter at exit), and no process forks
+after opening one.
 """
 from __future__ import annotations
 
@@ -18,8 +19,15 @@ import threading
 
 import zenoh
 
+from . import wire
+
 _log_once = threading.Lock()
 _log_done = False
+
+
+RETRY_INIT_MS = 100
+RETRY_MAX_MS = 400
+ROUTER_CLOSE_TIMEOUT = 5.0   # s
 
 
 def config(mode="peer", connect=(), listen=(), keys=None, name=None) -> zenoh.Config:
@@ -39,6 +47,10 @@ def config(mode="peer", connect=(), listen=(), keys=None, name=None) -> zenoh.Co
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if mode == "client":
         conf.insert_json5("connect/timeout_ms", "-1")
+        # reconnect fast when the router comes back (the defaults back off to 4 s): try every
+        # RETRY_INIT_MS, growing to at most RETRY_MAX_MS; measured in README "Reliability"
+        conf.insert_json5("connect/retry", json.dumps({"period_init_ms": RETRY_INIT_MS, "period_max_ms": RETRY_MAX_MS,
+                                                        "period_increase_factor": 1.5}))
     if keys:
         security.apply(conf, keys, name, mode)
     return conf
@@ -54,34 +66,175 @@ def open_session(connect=(), listen=(), mode="client", keys=None, name=None) -> 
     return zenoh.open(config(mode, connect, listen, keys, name))
 
 
+_TAKE = object()   # marks a queued event whose value is taken from its subscription's bounded queue
+
+#: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
+FIFO_BOUND = 4096
+#: frames a "latest" subscription keeps queued per key: a receiver stalled for up to this many
+#: frames (a loaded machine) still handles every one in order; anything older is superseded
+LATEST_DEPTH = 8
+
+
 class Inbox:
-    """One FIFO of events for the main loop; callbacks only enqueue."""
+    """The main loop's events; callbacks only filter and enqueue, with every queue bounded.
+
+    Each subscription is one of two kinds:
+
+    * FIFO (control plane, errors, the record): at most ``bound`` events queued; beyond that a
+      message is dropped and counted as ``"overflow"``;
+    * latest (poses, commands: state): per key, the newest :data:`LATEST_DEPTH` frames wait, in
+      order; a newer frame supersedes the oldest beyond that (counted in :attr:`superseded`), and
+      one not newer than the newest queued is dropped as ``"stale"``.
+
+    Payloads over the subscription's ``cap`` (bytes) are dropped unread (``"oversized"``). With a
+    ``decode(key, bytes)`` the callback validates the message (raising :class:`wire.Reject`, counted
+    by its reason), so junk never reaches a queue and a flood on one key cannot delay another's.
+    Counts from the callbacks accumulate in :attr:`dropped` (see :meth:`take_dropped`).
+    """
 
     def __init__(self):
         self.q = queue.SimpleQueue()
+        self.dropped = {}
+        self.superseded = 0
+        self._lock = threading.Lock()
 
-    def put(self, event):
-        self.q.put(event)
+    def count(self, why):
+        with self._lock:
+            self.dropped[why] = self.dropped.get(why, 0) + 1
+
+    def take_dropped(self) -> dict:
+        """Reasons and counts of what the callbacks dropped since the last call (then reset)."""
+        with self._lock:
+            out, self.dropped = self.dropped, {}
+        return out
 
     def get(self, timeout=None):
-        """Next event, or None after ``timeout`` seconds."""
+        """Next event ``(tag, key, value)``, or None after ``timeout`` seconds."""
         try:
-            return self.q.get(timeout=timeout) if timeout is None or timeout > 0 else self.q.get_nowait()
+            ev = self.q.get(timeout=timeout) if timeout is None or timeout > 0 else self.q.get_nowait()
         except queue.Empty:
             return None
+        if len(ev) == 4 and ev[2] is _TAKE:   # (tag, key, _TAKE, take): the value is taken from its queue
+            return ev[0], ev[1], ev[3]()
+        return ev
 
-    def subscribe(self, session, key, tag):
-        """Subscriber whose samples arrive as ``(tag, key, bytes)``."""
+    def subscribe(self, session, key, tag, cap=wire.MAX_PAYLOAD, decode=None, latest=False, bound=FIFO_BOUND):
+        """Subscriber whose samples arrive as ``(tag, key, value)``.
+
+        ``value`` is the payload bytes, or ``decode(key, bytes)`` when given. ``latest``: decode
+        returns ``(frame, value)`` and only the newest frames per key wait in the queue.
+        """
         put = self.q.put
-        return session.declare_subscriber(
-            key, lambda s: put((tag, str(s.key_expr), s.payload.to_bytes())))
+        count = self.count
+        reject = wire.Reject
+        if latest:
+            return session.declare_subscriber(key, self._latest(tag, cap, decode, LATEST_DEPTH))
+        n = [0]
+        lock = threading.Lock()
 
-    def watch_liveliness(self, session, key, tag):
-        """Liveliness subscriber (with history): events ``(tag, key, True/False)``."""
+        def take_one(value):
+            def take():
+                with lock:
+                    n[0] -= 1
+                return value
+            return take
+
+        def on_sample(s):
+            p = s.payload
+            if len(p) > cap:
+                count("oversized")
+                return
+            k = str(s.key_expr)
+            value = p.to_bytes()
+            if decode is not None:
+                try:
+                    value = decode(k, value)
+                except Exception as r:      # noqa: BLE001 - nothing may raise out of a callback
+                    count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
+                    return
+            with lock:
+                if n[0] >= bound:
+                    full = True
+                else:
+                    full = False
+                    n[0] += 1
+            if full:
+                count("overflow")
+            else:
+                put((tag, k, _TAKE, take_one(value)))
+        return session.declare_subscriber(key, on_sample)
+
+    def _latest(self, tag, cap, decode, depth):
+        put = self.q.put
+        count = self.count
+        reject = wire.Reject
+        slots = {}                 # key -> [(frame, value), ...], oldest first, at most depth
+        lock = threading.Lock()
+        inbox = self
+
+        def on_sample(s):
+            p = s.payload
+            if len(p) > cap:
+                count("oversized")
+                return
+            k = str(s.key_expr)
+            try:
+                frame, value = decode(k, p.to_bytes())
+            except Exception as r:          # noqa: BLE001 - nothing may raise out of a callback
+                count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
+                return
+            with lock:
+                q = slots.get(k)
+                if q is None:
+                    q = slots[k] = []
+                if q and frame <= q[-1][0]:
+                    stale = True
+                else:
+                    stale = False
+                    q.append((frame, value))
+                    fresh = len(q) == 1
+                    if len(q) > depth:
+                        del q[0]
+                        inbox.superseded += 1
+            if stale:
+                count("stale")
+            elif fresh:
+                put((tag, k, _TAKE, lambda: _take(k)))
+
+        def _take(k):
+            with lock:
+                q = slots[k]
+                value = q.pop(0)[1]
+                more = bool(q)
+            if more:                        # the next one waits behind whatever came meanwhile
+                put((tag, k, _TAKE, lambda: _take(k)))
+            return value
+        return on_sample
+
+    def watch_liveliness(self, session, key, tag, bound=FIFO_BOUND):
+        """Liveliness subscriber (with history): events ``(tag, key, True/False)``, at most ``bound`` queued."""
         put = self.q.put
         alive = zenoh.SampleKind.PUT
-        return session.liveliness().declare_subscriber(
-            key, lambda s: put((tag, str(s.key_expr), s.kind == alive)), history=True)
+        n = [0]
+        lock = threading.Lock()
+
+        def take_one(value):
+            def take():
+                with lock:
+                    n[0] -= 1
+                return value
+            return take
+
+        def on_sample(s):
+            with lock:
+                full = n[0] >= bound
+                if not full:
+                    n[0] += 1
+            if full:
+                self.count("overflow")
+            else:
+                put((tag, str(s.key_expr), _TAKE, take_one(s.kind == alive)))
+        return session.liveliness().declare_subscriber(key, on_sample, history=True)
 
     def on_signals(self):
         """SIGINT/SIGTERM become ``("signal", name, None)`` events."""
@@ -137,9 +290,19 @@ def run_router(listen, connect=(), keys=None):
           + (f", mutual TLS and access control from {keys}" if keys else ""), flush=True)
     try:
         while True:
-            ev = inbox.get()
+            # never an unbounded wait: a signal delivered to one of Zenoh's threads only sets Python's
+            # flag, which the main thread sees when its wait returns
+            ev = inbox.get(0.5)
             if ev and ev[0] == "signal":
                 break
     finally:
-        session.close()
+        # closing a router with clients still reconnecting can take long: bounded, then leave anyway
+        closer = threading.Thread(target=session.close, daemon=True)
+        closer.start()
+        closer.join(ROUTER_CLOSE_TIMEOUT)
+        if closer.is_alive():
+            print(f"formation router: session did not close within {ROUTER_CLOSE_TIMEOUT:g} s; exiting",
+                  file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(0)
     return 0

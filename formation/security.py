@@ -68,13 +68,21 @@ def permissions(name: str) -> dict[str, list[str]]:
     """
     f = "formation/*"
     if name == TRACKER:
+        # it serves the truth history (frames the supervisor missed) and watches the supervisors'
+        # tokens. It may not put on run: when a run's supervisor is gone for good the tracker's abort
+        # is dropped here, and the agents free themselves after their idle timeout instead.
         return {"put": [f"{f}/robot/*/pose", f"{f}/truth", f"{f}/stats/tracker/0"],
                 "declare_subscriber": [f"{f}/run", f"{f}/perturb", f"{f}/robot/*/cmd"],
+                "declare_queryable": [f"{f}/truth/history"], "reply": [f"{f}/truth/history"],
+                "declare_liveliness_subscriber": [f"{f}/alive/supervisor/*"],
+                "liveliness_query": [f"{f}/alive/supervisor/*"],
                 "liveliness_token": [f"{f}/alive/tracker/0"]}
     if name == SUPERVISOR:                       # also `formation perturb`, which is the supervisor's tool
         return {"put": [f"{f}/run", f"{f}/perturb"],
-                "declare_queryable": [f"{f}/config"], "reply": [f"{f}/config"], "query": [f"{f}/config"],
+                "declare_queryable": [f"{f}/config"], "reply": [f"{f}/config"],
+                "query": [f"{f}/config", f"{f}/truth/history"],
                 "declare_subscriber": [f"{f}/stats/**", f"{f}/truth", f"{f}/robot/*/cmd"],
+                "liveliness_token": [f"{f}/alive/supervisor/*"],       # one supervisor per fleet
                 "declare_liveliness_subscriber": [f"{f}/alive/**"], "liveliness_query": [f"{f}/alive/**"]}
     m = re.fullmatch(r"agent-([1-9][0-9]*)", name)
     if m:

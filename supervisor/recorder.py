@@ -43,8 +43,10 @@ class Recorder:
 
     def on_truth(self, k, q, z, ok, cmd=None, applied=None):
         """Frame k's poses, and ``cmd`` (2m list) where ``applied`` (m list): what the bodies got."""
-        if k >= self.sc.frames or self.have_truth[k]:
+        if k >= self.sc.frames:
             return "stale"
+        if self.have_truth[k]:
+            return "duplicate"
         m = self.sc.m
         r = self.rec
         r.pose_true[k] = np.asarray(q, dtype=float).reshape(m, 3)
@@ -64,8 +66,10 @@ class Recorder:
         return None
 
     def on_cmd(self, i, k, v, w, p, x):
-        if k >= self.sc.frames or self.have_cmd[k, i]:
+        if k >= self.sc.frames:
             return "stale"
+        if self.have_cmd[k, i]:
+            return "duplicate"
         r = self.rec
         why = None
         if not self.have_applied[k, i]:

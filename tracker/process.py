@@ -10,6 +10,14 @@ about to apply, step the bodies, next frame. Realtime: frames on the wall clock,
 never waiting; each command acts from its arrival, and the truth of frame k goes
 out at frame k+1 with the commands of frame k taken by then. So the supervisor
 records what the bodies lived, not what a command message claimed.
+
+Reliability: commands are state (only the newest queued frame per robot waits).
+Lockstep: when no command has come for :data:`RESEND_AFTER` s, the frame's poses
+are published again (at-least-once; agents answer a repeated pose with their
+message again and everyone drops repeats by run id and frame), so a router outage
+shorter than the lockstep timeout only pauses the run. Every truth message of the run
+is kept (up to :data:`HISTORY_BYTES`) and served on ``truth/history``, so the
+supervisor can collect the frames it missed (realtime) before writing the record.
 """
 from __future__ import annotations
 
@@ -25,7 +33,13 @@ from .lab import Lab, perturbations_from
 
 LOCKSTEP_TIMEOUT = float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0"))   # s per frame
 START_LEAD = 0.2            # s between "start" and frame 0 in realtime
-SAMPLES_MAX = 200_000
+SAMPLES_MAX = wire.SAMPLES_MAX
+RESEND_AFTER = 0.5          # s without a command before a lockstep frame is published again
+HISTORY_BYTES = 256 << 20   # truth payload bytes kept per run for the supervisor to collect
+PERTURB_MESSAGES_MAX = 1000  # perturb messages taken per run (each holds at most 10,000 items)
+#: s without any supervisor token after which a run whose supervisor is gone (killed) is stopped; longer
+#: than a router restart may take (the supervisor's grace for lost participants, 0.6 x the lockstep timeout)
+SUPERVISOR_GRACE = 1.2 * LOCKSTEP_TIMEOUT
 
 
 class Stop(Exception):
@@ -43,30 +57,81 @@ class Tracker:
         self.quit = False
         self.pose_pubs = []
         self.truth_pub = node.publisher(session, wire.truth_key(fleet))
+        self.run_pub = node.publisher(session, wire.run_key(fleet))
         self.stats_pub = node.publisher(session, wire.stats_key(fleet, "tracker", 0))
-        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run"),
-                     self.inbox.subscribe(session, wire.perturb_key(fleet), "perturb"),
-                     self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd")]
+        self.history = []                   # truth payloads of the current (or last) run, by frame
+        self.cmd_history = {}               # (k, robot0) -> payload of each command applied
+        self.history_run = None
+        self.history_bytes = 0
+        self.resent_frames = 0
+        self.duplicates = 0
+        self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run",
+                                          decode=lambda _k, b: wire.decode_run(b)),
+                     self.inbox.subscribe(session, wire.perturb_key(fleet), "perturb",
+                                          decode=lambda _k, b: wire.decode_perturb(b)),
+                     self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd", cap=wire.DATA_MAX,
+                                          decode=self._decode_cmd, latest=True)]
+        self.history_q = session.declare_queryable(wire.truth_history_key(fleet), self._serve_history)
+        self.supervisors = set()            # supervisor tokens alive
+        self.run_supervisor = None          # the one that prepared the current run (None: unknown)
+        self.sup_gone_at = None             # when its token went
+        self.subs.append(self.inbox.watch_liveliness(session, wire.alive_key(fleet, "supervisor", "*"), "sup"))
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "tracker", 0))
         self.rejected = {}
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
 
-    def send(self, op, **fields):
-        self.stats_pub.put(wire.pack({"r": self.run, "op": op, **node.identity("tracker", 0), **fields}))
+    def send(self, op, run=None, **fields):
+        self.stats_pub.put(wire.encode_stats(self.run if run is None else run, op, node.identity("tracker", 0),
+                                             **fields))
+
+    def _decode_cmd(self, key, payload):
+        """On Zenoh's thread: ``(k, (run, robot0, k, v, omega))`` of a command of the current run."""
+        run, sc = self.run, self.sc
+        if run is None or sc is None:
+            raise wire.Reject("no run")
+        i, k, v, w, _p, _x, _ts = wire.decode_cmd_on(key, payload, run, sc.m, sc.frames)
+        return k, (run, i, k, v, w, payload)
+
+    def _serve_history(self, query):
+        """On Zenoh's thread: reply with the kept truth messages of the frames asked for."""
+        try:
+            payload = query.payload
+            if payload is None or len(payload) > 1024:
+                return
+            run, first, last, what = wire.decode_history_request(payload.to_bytes())
+            if run != self.history_run:
+                return
+            key = wire.truth_history_key(self.fleet)
+            if what == "truth":
+                hist = self.history
+                for k in range(first, min(last + 1, len(hist))):
+                    if hist[k] is not None:
+                        query.reply(key, hist[k])
+            else:
+                for (k, _i), cmd in list(self.cmd_history.items()):
+                    if first <= k <= last:
+                        query.reply(key, cmd)
+        except Exception:               # a bad request gets no reply (and never reaches the main loop)
+            self.inbox.count("bad history request")
 
     # ------------------------------------------------------------ control plane
     def prepare(self, run, cfg):
         """Set up a new run. A bad configuration is refused and leaves the current set-up alone."""
         try:
             sc = scenario.build(config.from_wire(cfg))
-        except ConfigError as exc:
+        except (ConfigError, ArithmeticError, ValueError, TypeError, KeyError) as exc:
             self.reject("bad config")
-            self.stats_pub.put(wire.pack({"r": run, "op": "error", **node.identity("tracker", 0),
-                                          "why": f"tracker: bad configuration: {exc}"}))
+            self.send("error", run=run, why=f"tracker: bad configuration: {exc}")
             return
-        self.run, self.sc, self.rejected, self.perturb_seqs = run, sc, {}, set()
+        self.inbox.take_dropped()
+        self.inbox.superseded = 0
+        self.resent_frames = self.duplicates = 0
+        self.history, self.history_run, self.history_bytes = [None] * sc.frames, run, 0
+        self.cmd_history = {}
+        self.sc, self.rejected, self.perturb_seqs = sc, {}, set()
+        self.run = run
         self.lab = Lab(self.sc)
         self.lab.perturbations = []         # the supervisor hands them over on /perturb
         m = self.sc.m
@@ -75,37 +140,40 @@ class Tracker:
                                for i in range(len(self.pose_pubs), m)]
         self.send("ready")
 
-    def control(self, tag, payload, running):
-        """Handle a control-plane event; returns the start message when a run should begin."""
-        try:
-            msg = wire.decode_control(payload)
-        except wire.Reject as r:
-            self.reject(str(r))
-            return None
-        op, run = msg.get("op"), msg["r"]
+    def control(self, tag, msg, running):
+        """Handle a decoded control-plane event; returns the start message when a run should begin."""
         if tag == "perturb":
+            run, seq, items = msg
             if run != self.run or self.lab is None:
                 self.reject("other run")
                 return None
-            seq = msg.get("seq")
-            if seq is not None and seq in self.perturb_seqs:     # a repeat of one already taken
+            if seq in self.perturb_seqs:     # a repeat of one already taken
                 self.send("perturb-ack", n=0, seq=seq)
                 return None
+            if len(self.perturb_seqs) >= PERTURB_MESSAGES_MAX:
+                self.reject("too many perturbations")
+                self.send("perturb-error", why=f"at most {PERTURB_MESSAGES_MAX} perturbation messages a run", seq=seq)
+                return None
             try:
-                items = perturbations_from(msg.get("list") or [], self.sc)
-            except (KeyError, TypeError, ValueError) as exc:
+                items = perturbations_from(items, self.sc)
+            except (KeyError, TypeError, ValueError, ArithmeticError) as exc:
                 self.reject("bad perturbation")
-                self.send("perturb-error", why=str(exc), seq=msg.get("seq"))
+                self.send("perturb-error", why=str(exc), seq=seq)
                 return None
             self.perturb_seqs.add(seq)
             self.lab.perturbations = sorted(self.lab.perturbations + items, key=lambda p: p.frame)
-            self.send("perturb-ack", n=len(items), seq=msg.get("seq"))
+            self.send("perturb-ack", n=len(items), seq=seq)
             return None
+        op, run = msg.op, msg.run
         if op == "prepare":
             if running:
                 self.reject("busy")
+                if run != self.run:
+                    self.send("error", run=run, why=f"tracker: busy with run {self.run} (refusing run {run})", busy=True)
             elif run != self.run or self.lab is None:
-                self.prepare(run, msg.get("cfg"))
+                self.prepare(run, msg.cfg)
+                if self.run == run:
+                    self.run_supervisor = msg.supervisor
             else:
                 self.send("ready")
         elif run != self.run:
@@ -113,36 +181,79 @@ class Tracker:
         elif op == "start" and not running and self.lab is not None:
             return msg
         elif op == "abort" and running:
-            raise Stop(msg.get("why", "aborted by the supervisor"))
+            raise Stop(msg.why or "aborted by the supervisor")
         return None
 
     # ------------------------------------------------------------ frames
     def publish_poses(self, k, z, ok):
+        """Publish the measured poses of frame k; returns the payloads (lockstep re-sends them)."""
         ts = time.time()
         run = self.run
         pubs = self.pose_pubs
+        poses = [wire.encode_pose(run, k, i + 1, z[i], ok[i], ts) for i in range(self.sc.m)]
         for i in range(self.sc.m):
-            pubs[i].put(wire.encode_pose(run, k, i + 1, z[i], ok[i], ts))
+            pubs[i].put(poses[i])
+        return poses
 
     def publish_truth(self, k, q, z, ok, cmd, applied):
-        """True and measured poses of frame k and the commands applied for it (``cmd`` ``(m, 2)``)."""
-        self.truth_pub.put(wire.encode_truth(self.run, k, q, z, ok, time.time(), cmd, applied))
+        """True and measured poses of frame k and the commands applied for it (``cmd`` ``(m, 2)``),
+        kept for ``truth/history``."""
+        truth = wire.encode_truth(self.run, k, q, z, ok, time.time(), cmd, applied)
+        self.truth_pub.put(truth)
+        if self.history_bytes < HISTORY_BYTES:
+            self.history[k] = truth
+            self.history_bytes += len(truth)
 
-    def decode_cmd(self, key, payload):
-        """``(robot0, k, v, omega)`` of a command, or None (counted)."""
-        try:
-            return wire.decode_cmd_on(key, payload, self.run, self.sc.m)[:4]
-        except wire.Reject as r:
-            self.reject(str(r))
+    def republish(self, poses):
+        self.resent_frames += 1
+        for pub, payload in zip(self.pose_pubs, poses):
+            pub.put(payload)
+
+    def decode_cmd(self, value):
+        """``(robot0, k, v, omega)`` of a command of this run, or None (counted)."""
+        if value[0] != self.run:
+            self.reject("other run")
             return None
+        return value[1:5]
+
+    def keep_cmd(self, value):
+        """Keep an applied command for the supervisor to collect if its copy was lost."""
+        if self.history_bytes < HISTORY_BYTES:
+            self.cmd_history[(value[2], value[1])] = value[5]
+            self.history_bytes += len(value[5])
+
+    def on_supervisor(self, key, alive):
+        name = key.rsplit("/", 1)[-1]
+        if alive:
+            self.supervisors.add(name)
+            if name == self.run_supervisor:
+                self.sup_gone_at = None
+        else:
+            self.supervisors.discard(name)
+            if name == self.run_supervisor and self.sup_gone_at is None:
+                self.sup_gone_at = time.perf_counter()
+
+    def check_supervisor(self):
+        """Stop a run whose supervisor is gone for good (killed), so the fleet is free for the next one."""
+        if self.sup_gone_at is not None and time.perf_counter() - self.sup_gone_at > SUPERVISOR_GRACE:
+            raise Stop(f"the supervisor is gone (its token for {SUPERVISOR_GRACE:g} s)")
 
     def handle(self, ev, running=True):
         """Non-command events during a run; raises Stop on abort or signal."""
-        tag, _key, payload = ev
+        tag, _key, msg = ev
         if tag == "signal":
             self.quit = True
             raise Stop(f"tracker stopped by {_key}")
-        self.control(tag, payload, running)
+        if tag == "sup":
+            self.on_supervisor(_key, msg)
+            self.check_supervisor()
+            return
+        try:
+            self.control(tag, msg, running)
+        except Stop:
+            raise
+        except Exception as exc:                # never out of a handler: counted, the run goes on
+            self.reject(f"handler {type(exc).__name__}")
 
     def run_lockstep(self):
         sc, lab = self.sc, self.lab
@@ -154,15 +265,27 @@ class Tracker:
         get = self.inbox.get
         t_start = time.perf_counter()
         for k in range(sc.frames):
+            if self.sup_gone_at is not None:
+                self.check_supervisor()
             q, z, ok = lab.frame(k)
-            self.publish_poses(k, z, ok)
+            poses = self.publish_poses(k, z, ok)
             t_pub = time.perf_counter()
             have[:] = False
             n = 0
             deadline = t_pub + LOCKSTEP_TIMEOUT
+            t_resend = t_pub + RESEND_AFTER
             while n < m:
-                ev = get(deadline - time.perf_counter())
+                now = time.perf_counter()
+                ev = get(min(deadline, t_resend) - now)
                 if ev is None:
+                    if self.sup_gone_at is not None:
+                        self.check_supervisor()
+                    now = time.perf_counter()
+                    if now < deadline:
+                        if now >= t_resend:          # nothing for a while: lost on the way? say it again
+                            self.republish(poses)
+                            t_resend = now + RESEND_AFTER
+                        continue
                     self.publish_truth(k, q, z, ok, cmd, np.zeros(m, bool))    # recorded; nothing applied
                     missing = [i + 1 for i in range(m) if not have[i]]
                     return {"error": f"lockstep timeout: no command for frame {k} within {LOCKSTEP_TIMEOUT:g} s "
@@ -171,13 +294,18 @@ class Tracker:
                 if ev[0] != "cmd":
                     self.handle(ev)
                     continue
-                c = self.decode_cmd(ev[1], ev[2])
+                c = self.decode_cmd(ev[2])
                 if c is None:
                     continue
                 i, kc, vi, wi = c
-                if kc != k or have[i]:
+                if have[i] and kc == k or kc == k - 1:
+                    self.duplicates += 1             # a repeat (answer to a re-sent pose)
+                    continue
+                if kc != k:
                     self.reject("stale")
                     continue
+                t_resend = time.perf_counter() + RESEND_AFTER
+                self.keep_cmd(ev[2])
                 have[i] = True
                 v[i], w[i] = vi, wi
                 n += 1
@@ -201,9 +329,10 @@ class Tracker:
         get = self.inbox.get
         t0 = time.perf_counter() + START_LEAD
         last_k = -1
+        frame = None                        # (q, z, ok) of frame last_k
 
         def on_cmd(ev, now):
-            c = self.decode_cmd(ev[1], ev[2])
+            c = self.decode_cmd(ev[2])
             if c is None:
                 return
             i, kc, vi, wi = c
@@ -212,6 +341,7 @@ class Tracker:
                 return
             applied_k[i] = kc
             lab.command(i, vi, wi, now - t0)
+            self.keep_cmd(ev[2])
             if kc == last_k:
                 got[i] = True
                 cmd[i] = vi, wi
@@ -236,6 +366,8 @@ class Tracker:
                 self.publish_truth(last_k, *frame, cmd, got)
             if k == sc.frames:
                 break
+            if self.sup_gone_at is not None:
+                self.check_supervisor()
             if time.perf_counter() - deadline > dt:
                 late += 1
             if last_k >= 0:
@@ -254,6 +386,8 @@ class Tracker:
                 "loop_wall_s": time.perf_counter() - t0}
 
     def run_frames(self):
+        sup = self.run_supervisor
+        self.sup_gone_at = None if sup is None or sup in self.supervisors else time.perf_counter()
         try:
             if self.sc.cfg["experiment"]["mode"] == "realtime":
                 result = self.run_realtime()
@@ -261,8 +395,14 @@ class Tracker:
                 result = self.run_lockstep()
         except Stop as stop:
             result = {"error": str(stop), "frames_done": None, "lat_cmd_ms": []}
+            if str(stop).startswith("the supervisor is gone"):     # free the agents too
+                self.run_pub.put(wire.encode_abort(self.run, str(stop)))
         result["perturbations_applied"] = self.lab.applied
+        for why, n in self.inbox.take_dropped().items():
+            self.rejected[why] = self.rejected.get(why, 0) + n
         result["rejected"] = self.rejected
+        result.update(resent_frames=self.resent_frames, duplicates=self.duplicates,
+                      superseded=self.inbox.superseded)
         self.send("done", **result)
         self.lab = None
 
@@ -278,12 +418,21 @@ class Tracker:
             if tag == "cmd":
                 self.reject("no run")
                 continue
-            if self.control(tag, ev[2], running=False) is not None:
+            if tag == "sup":
+                self.on_supervisor(ev[1], ev[2])
+                continue
+            try:
+                start = self.control(tag, ev[2], running=False)
+            except Exception as exc:            # never out of a handler: counted, the loop goes on
+                self.reject(f"handler {type(exc).__name__}")
+                continue
+            if start is not None:
                 self.run_frames()
         return 0
 
     def close(self):
-        node.close_quietly(*self.subs, *self.pose_pubs, self.truth_pub, self.stats_pub, self.token)
+        node.close_quietly(*self.subs, self.history_q, *self.pose_pubs, self.truth_pub, self.run_pub, self.stats_pub,
+                           self.token)
 
 
 def main(args):
