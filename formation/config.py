@@ -41,6 +41,7 @@ SCHEMA = {
         "dropout": ("prob", 0.0),
         "wheel_speed_max": ("float0", unicycle.WHEEL_SPEED_MAX),
         "axle_length": ("float+", unicycle.AXLE_LENGTH),
+        "source": ("source", "sim"),    # "sim": the tracker's bodies and camera; "ros2": the bridge
     },
     "gains": {
         "kp": ("gain", 1.0),
@@ -117,13 +118,16 @@ def _value(where, kind, x):
             return [_number(f"{where}[{n}]", v, "gain") for n, v in enumerate(x)]
         v = _number(where, x, "gain")
         return [v, v]
-    if kind in ("str", "mode", "fleet", "kind"):
+    if kind in ("str", "mode", "fleet", "kind", "source"):
         if not isinstance(x, str):
             raise ConfigError(f"{where}: expected a string, got {x!r}")
         if kind == "mode" and x not in ("lockstep", "realtime"):
             raise ConfigError(f"{where}: must be \"lockstep\" or \"realtime\", got {x!r}")
         if kind == "fleet" and not _FLEET.match(x):
             raise ConfigError(f"{where}: must be letters, digits, '-' or '_' (it is a Zenoh key part), got {x!r}")
+        if kind == "source" and x not in ("sim", "ros2"):
+            raise ConfigError(f"{where}: must be \"sim\" (the simulated lab) or \"ros2\" (robots through "
+                              f"formation bridge), got {x!r}")
         if kind == "kind" and x not in trajectory.KINDS:
             raise ConfigError(f"{where}: unknown trajectory kind {x!r}; expected one of {list(trajectory.KINDS)}")
         return x
@@ -251,6 +255,11 @@ def resolve(raw: dict, extra_tables=()) -> dict:
     cfg["topology"] = _topology(cfg["topology"], m)
     cfg["initial"] = _initial(raw.get("initial", []), m)
     cfg["perturbation"] = _perturbations(raw.get("perturbation", []), m)
+    if cfg["arena"]["source"] == "ros2":
+        if cfg["experiment"]["mode"] != "realtime":
+            raise ConfigError("arena.source: \"ros2\" drives real robots, so experiment.mode must be \"realtime\"")
+        if cfg["perturbation"]:
+            raise ConfigError("perturbation: a real robot cannot be picked up by the program (arena.source = \"ros2\")")
     dt = 1.0 / cfg["arena"]["camera_rate"]
     ratio = cfg["experiment"]["duration"] / dt
     if not math.isfinite(ratio):          # e.g. duration = 1e308: round() would raise OverflowError

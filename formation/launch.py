@@ -116,10 +116,14 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
     try:
         router = system.spawn("router", ["router", "--listen", endpoint])
         wait_port(port, ROUTER_TIMEOUT, router)
-        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet])
+        if cfg["arena"]["source"] == "ros2":     # real robots: the bridge (domain from FORMATION_ROS_DOMAIN)
+            system.spawn("bridge", ["bridge", "--connect", endpoint, "--fleet", fleet])
+        else:
+            system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet])
         for i in range(1, m + 1):
             system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet])
-        print(f"formation run: router {endpoint}, tracker, {m} agent(s), supervisor "
+        print(f"formation run: router {endpoint}, {'bridge' if cfg['arena']['source'] == 'ros2' else 'tracker'}, "
+              f"{m} agent(s), supervisor "
               f"(logs in {system.logs})", file=stream, flush=True)
         sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),
                                           "--connect", endpoint, "--wait", "30"], log=False)

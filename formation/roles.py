@@ -81,6 +81,11 @@ def cmd_perturb(args):
     return main(args)
 
 
+def cmd_bridge(args):
+    from formation.bridge.process import main
+    return main(args)
+
+
 def cmd_run(args):
     from . import launch
     return launch.main(args)
@@ -123,6 +128,20 @@ def add_parsers(sub):
     q.add_argument("--at", type=float, default=0.0,
                    help="experiment time (s) from which it applies; default 0 = the next frame")
     q.set_defaults(func=cmd_perturb)
+
+    b = sub.add_parser("bridge", help="ROS 2 robots over rmw_zenoh in place of the simulated lab (arena.source = ros2)")
+    _connect(b)
+    _fleet(b)
+    b.add_argument("--ros-domain", type=int, default=int(os.environ.get("FORMATION_ROS_DOMAIN", "0")),
+                   help="ROS_DOMAIN_ID of the robots, 0..232 [FORMATION_ROS_DOMAIN, default 0]")
+    b.add_argument("--distro", choices=["jazzy"], default="jazzy",
+                   help="ROS 2 distribution whose rmw_zenoh wire format is spoken (jazzy: rmw_zenoh_cpp >= 0.2.4)")
+    b.add_argument("--cmd-topic", default="/robot{i}/cmd_vel", help="geometry_msgs/msg/Twist topic per robot "
+                   "({i} = robot id) [default /robot{i}/cmd_vel]")
+    b.add_argument("--pose-topic", default="/robot{i}/pose", help="pose topic per robot [default /robot{i}/pose]")
+    b.add_argument("--pose-type", choices=["pose", "odom"], default="pose",
+                   help="pose: geometry_msgs/msg/PoseStamped, odom: nav_msgs/msg/Odometry [default pose]")
+    b.set_defaults(func=cmd_bridge)
 
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
     _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")

@@ -32,6 +32,11 @@ class RunFailed(RuntimeError):
     pass
 
 
+def lab_role(cfg):
+    """Who measures the poses: the tracker (simulated lab) or the ROS 2 bridge (arena.source)."""
+    return ("tracker", 0) if cfg["arena"]["source"] == "sim" else ("bridge", 0)
+
+
 class Supervisor:
     def __init__(self, session, fleet, log=None):
         self.s = session
@@ -166,6 +171,8 @@ class Supervisor:
                    PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready")),
                    resend=lambda: self.run_pub.put(prepare))
         self._check_errors(needed)
+        if needed[0] != ("tracker", 0):
+            return                          # the bridge: real robots take no perturbations
         seq = uuid.uuid4().hex[:6]          # the tracker answers each perturb message by its seq
         perturb = wire.pack({"r": run, "op": "perturb", "seq": seq, "list": cfg["perturbation"]})
         self._wait(lambda: self._perturb_answer(seq) is not None, PREPARE_TIMEOUT,
@@ -186,7 +193,7 @@ class Supervisor:
         sc = scenario.build(cfg)
         m = sc.m
         realtime = cfg["experiment"]["mode"] == "realtime"
-        needed = [("tracker", 0)] + [("agent", i) for i in range(1, m + 1)]
+        needed = [lab_role(cfg)] + [("agent", i) for i in range(1, m + 1)]
         absent = lambda: (self._names([w for w in needed if w not in self.alive])  # noqa: E731
                           + f" (alive on fleet {self.fleet!r} through the same router?)")
         self._wait(lambda: all(w in self.alive for w in needed), wait_alive, absent)
@@ -238,7 +245,7 @@ class Supervisor:
         last_progress = (time.perf_counter(), -1)
         t_say = time.perf_counter() + 2.0
         t_check = 0.0
-        tracker = self.replies.setdefault(("tracker", 0), {})
+        tracker = self.replies.setdefault(needed[0], {})       # the tracker, or the ROS 2 bridge
         while "done" not in tracker:
             self.pump(0.2)
             now = time.perf_counter()
@@ -250,7 +257,7 @@ class Supervisor:
             lost = [w for w in needed if w not in self.alive]
             if lost and not realtime:
                 raise RunFailed(f"{self._names(lost)} lost during a lockstep run (liveliness token gone)")
-            n = int(rec.have_truth.sum())
+            n = rec.frames_seen()
             if now >= t_say:
                 self.log(f"frame {n}/{sc.frames} ({100.0 * n / sc.frames:.0f}%)")
                 t_say = now + 2.0
@@ -259,6 +266,7 @@ class Supervisor:
             elif now - last_progress[0] > IDLE_TIMEOUT:
                 raise RunFailed(f"no progress for {IDLE_TIMEOUT:g} s at frame {n}")
         done = tracker["done"]
+        self.events += [e for e in done.get("events") or [] if isinstance(e, dict)]    # the bridge's
         # drain what is still in flight
         t_drain = time.perf_counter() + (0.5 if realtime else 5.0)
         while time.perf_counter() < t_drain and not rec.complete():
@@ -302,6 +310,9 @@ class Supervisor:
             "lost_messages": int(sum(s.get("lost", 0) for s in agent_stats.values())),
             "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
                                                   "perturbations_applied", "loop_wall_s") if k in done},
+            "truth": ("none: arena.source = \"ros2\", the poses are the robots' own localization"
+                      if not self.recorder.truth else "simulated lab"),
+            "bridge": done.get("bridge") if not self.recorder.truth else None,
             "events": self.events,
             "processes": processes,
             "wall_time_s": wall,

@@ -29,6 +29,8 @@ def percentiles(samples) -> dict | None:
 class Recorder:
     def __init__(self, sc: Scenario):
         self.sc = sc
+        #: with arena.source = "ros2" there is no truth: pose_true stays NaN, frames count by command
+        self.truth = sc.cfg["arena"]["source"] == "sim"
         l, m = sc.frames, sc.m
         self.rec = Record.empty(l, m)
         self.rec.t[:] = np.arange(l) * sc.dt
@@ -58,7 +60,11 @@ class Recorder:
         return None
 
     def complete(self) -> bool:
-        return bool(self.have_truth.all() and self.have_cmd.all())
+        return bool((self.have_truth.all() or not self.truth) and self.have_cmd.all())
+
+    def frames_seen(self) -> int:
+        """Frames recorded so far (for progress): by truth, or by any command when there is none."""
+        return int(self.have_truth.sum() if self.truth else self.have_cmd.any(axis=1).sum())
 
     def indicators(self) -> dict:
         """P_ind, P_form, P_total over the frames present (all l frames when complete)."""
