@@ -59,7 +59,7 @@ class RobotLink:
                                          congestion_control=zenoh.CongestionControl.BLOCK)
         put = b.inbox.put
         self.sub = b.s.declare_subscriber(
-            self.pose_key, lambda s: put(("pose", i, (s.payload.to_bytes(),
+            self.pose_key, lambda s: put(("pose", i, (s.payload.to_bytes(),             # i is 1-based
                                                      None if s.attachment is None else s.attachment.to_bytes()))))
         lv = b.s.liveliness()
         self.tokens = [lv.declare_token(mp), lv.declare_token(ms)]
@@ -186,6 +186,7 @@ class Bridge:
         fwd = [(-1, 0.0)] * m            # (k, perf time) of each robot's last forwarded pose
         poses_in = [0] * m
         twists_out = [0] * m
+        outside = [0]                    # poses stamped before frame 0 or after the last frame
         stops = {"end": 0, "missing": 0, "watchdog": 0}
         events = []
         lat = []
@@ -206,11 +207,11 @@ class Bridge:
             k = int(round((stamp - t0_wall) / dt))
             if k <= last_k[i]:
                 if stamp <= last_stamp[i] + 0.5 * dt:
-                    self.reject("stale")
+                    self.reject("stale pose")
                     return
                 k = last_k[i] + 1           # two poses rounded onto one frame: the later takes the next
-            if k < 0 or k >= frames:
-                self.reject("outside the run")
+            if k < 0 or k >= frames:            # before frame 0 or after the end: not an error, but a
+                outside[0] += 1                 # robot whose clock is off shows up here (and goes missing)
                 return
             last_k[i], last_stamp[i], last_pose[i] = k, stamp, now
             poses_in[i] += 1
@@ -227,7 +228,7 @@ class Bridge:
                 self.reject(str(r))
                 return
             if k <= applied_k[i] or k > last_k[i]:
-                self.reject("stale")
+                self.reject("stale command")
                 return
             if missing[i]:
                 self.reject("robot missing")
@@ -269,7 +270,8 @@ class Bridge:
                     continue
                 tag = ev[0]
                 if tag == "pose":
-                    on_pose(ev[1], ev[2][0], ev[2][1], time.perf_counter())
+                    if ev[1] <= m:                   # links of robots beyond this run's m stay idle
+                        on_pose(ev[1] - 1, ev[2][0], ev[2][1], time.perf_counter())
                 elif tag == "cmd":
                     on_cmd(ev[1], ev[2], time.perf_counter())
                 elif tag == "signal":
@@ -292,7 +294,7 @@ class Bridge:
                            "pose_type": self.pose_type.name,
                            "cmd_topics": [ln.cmd_topic for ln in links[:m]],
                            "pose_topics": [ln.pose_topic for ln in links[:m]],
-                           "poses_in": poses_in, "twists_out": twists_out,
+                           "poses_in": poses_in, "twists_out": twists_out, "poses_outside_run": outside[0],
                            "missing_poses": {str(i + 1): frames - poses_in[i] for i in range(m)
                                              if poses_in[i] < frames},
                            "zero_twists": stops}}

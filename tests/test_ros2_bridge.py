@@ -207,12 +207,23 @@ class RosLab:
             self.twist_logs[i] = log
             x, y, th = sc.pose0[i - 1]
             self._spawn(f"robot{i}", [sys.executable, str(STANDIN), "--router", f"127.0.0.1:{self.port}",
-                                      "--domain", str(domain), "--robot", str(i), "--pose", repr(x), repr(y),
-                                      repr(th), "--log", str(log), *((extra or {}).get(i, []))])
+                                      "--domain", str(domain), "--robot", str(i), "--pose", repr(float(x)),
+                                      repr(float(y)), repr(float(th)), "--log", str(log), *((extra or {}).get(i, []))])
+        self.wait_up()
         self._spawn("bridge", formation_cmd("bridge", "--connect", self.endpoint, "--fleet", fleet,
                                             "--ros-domain", domain))
         for i in range(1, self.m + 1):
             self._spawn(f"agent{i}", formation_cmd("agent", "--id", i, "--connect", self.endpoint, "--fleet", fleet))
+
+    def wait_up(self, timeout=30):
+        """Until every stand-in says it is up (its session open, its endpoints declared)."""
+        t_end = time.monotonic() + timeout
+        for i in range(1, self.m + 1):
+            log = self.logs / f"robot{i}.log"
+            while b": up" not in log.read_bytes():
+                if self.procs[f"robot{i}"].poll() is not None or time.monotonic() > t_end:
+                    raise AssertionError(f"stand-in robot {i} did not come up:\n{log.read_text()}")
+                time.sleep(0.05)
 
     def _spawn(self, name, cmd):
         with open(self.logs / f"{name}.log", "wb") as log:
