@@ -354,6 +354,7 @@ def test_abort_stops_every_robot_within_half_a_second(tmp_path, roslab):
     for i in range(1, 5):
         rows, _ = lab.twists(i)
         dt = _first_zero_after(rows, t_abort)
+        print(f"abort: robot {i} zero Twist after {dt if dt is None else round(dt * 1000, 1)} ms")
         assert dt is not None and dt <= 0.5, (i, dt)
         after = [r for r in rows if r["t"] > t_abort + dt]
         assert not any(r["v"] or r["w"] for r in after), (i, after[:3])
@@ -361,20 +362,23 @@ def test_abort_stops_every_robot_within_half_a_second(tmp_path, roslab):
     assert s["error"] and "interrupted" in s["error"]
 
 
-def test_sigkill_of_the_bridge_stops_every_robot_within_half_a_second(tmp_path, roslab):
-    cfg = _config(tmp_path, "ros2kill", "ros2", 30.0)
-    lab = roslab("ros2kill", cfg)
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_killing_the_bridge_stops_every_robot_within_half_a_second(tmp_path, roslab, sig):
+    fleet = f"ros2kill{int(sig)}"
+    cfg = _config(tmp_path, fleet, "ros2", 30.0)
+    lab = roslab(fleet, cfg)
     sup = lab.supervisor_async(cfg, tmp_path / "kill")
     try:
         lab.wait_moving()
         time.sleep(1.0)
         t_kill = time.time()
-        lab.procs["bridge"].send_signal(signal.SIGKILL)     # nothing in the bridge can run
+        lab.procs["bridge"].send_signal(sig)     # SIGKILL: nothing in the bridge runs, its guard must act
         lab.procs["bridge"].wait(10)
         time.sleep(1.0)
         for i in range(1, 5):
             rows, _ = lab.twists(i)
             dt = _first_zero_after(rows, t_kill)
+            print(f"{sig.name}: robot {i} zero Twist after {dt if dt is None else round(dt * 1000, 1)} ms")
             assert dt is not None and dt <= 0.5, (i, dt)
             assert not any(r["v"] or r["w"] for r in rows if r["t"] > t_kill + dt)
     finally:
@@ -385,12 +389,56 @@ def test_sigkill_of_the_bridge_stops_every_robot_within_half_a_second(tmp_path, 
             sup.kill()
 
 
+def _junk(endpoint, domain, fleet, stop):
+    """Bad input on the bridge's receivers: robot 1's pose topic and the fleet's command keys."""
+    import threading
+
+    import zenoh
+
+    from formation import node
+
+    def run():
+        s = node.open_session(connect=[endpoint])
+        pose_key = ros2_wire.topic_key(domain, "/robot1/pose", ros2_wire.POSE_STAMPED)
+        att = ros2_wire.attachment(1, 0, bytes(16))
+        good = ros2_wire.encode_pose_stamped(time.time(), 0.0, 0.0, 0.0)
+        nan = good[:-56] + struct.pack("<7d", math.nan, 0, 0, 0, 0, 0, 1)
+        junk = [(b"\x00\x01\x00\x00garbage", att), (good, None), (good, b"short"), (nan, att),
+                (ros2_wire.encode_pose_stamped(time.time() + 3600, 0, 0, 0), att), (b"\x00" * 10_000, att)]
+        enc = zenoh.Encoding(ros2_wire.ENCODING)
+        try:
+            while not stop.is_set():
+                for payload, a in junk:
+                    s.put(pose_key, payload, encoding=enc, attachment=a)
+                s.put(wire.cmd_key(fleet, 2), b"\xc1not msgpack")
+                s.put(wire.cmd_key(fleet, 9), wire.pack({"r": "x", "k": 0}))
+                stop.wait(0.05)
+        finally:
+            s.close()
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
 def test_robot_whose_poses_stop_is_reported_missing_and_not_driven(tmp_path, roslab):
+    """Also: bad input on the bridge's receivers all the while is counted and dropped."""
+    import threading
+
     cfg = _config(tmp_path, "ros2miss", "ros2", 8.0)
     lab = roslab("ros2miss", cfg, extra={4: ["--stop-poses-after", "3"]})
-    p = lab.supervisor(cfg, tmp_path / "miss")
+    stop = threading.Event()
+    junk = _junk(lab.endpoint, lab.domain, "ros2miss", stop)
+    try:
+        p = lab.supervisor(cfg, tmp_path / "miss")
+    finally:
+        stop.set()
+        junk.join(10)
     assert p.returncode == 0, p.stdout + p.stderr
     s = summary(tmp_path / "miss")
+    bad = s["rejected_by_process"]["bridge 0"]
+    for why in ("malformed", "bad attachment", "non-finite pose", "future", "oversized"):
+        assert bad.get(why, 0) >= 50, (why, bad)
+    assert s["rejected_by_reason"]["wrong robot"] >= 50
     assert s["complete"] is False
     assert any("robot 4" in e["event"] and "missing" in e["event"] for e in s["events"]), s["events"]
     assert "4" in s["missing_frames"] and s["missing_frames"]["4"] >= 100
