@@ -134,14 +134,17 @@ def write_figures(out_dir, rec: Record, title=""):
     m = min(rec.valid.shape[1], PLOT_MAX_ROBOTS)
     colors = plt.cm.viridis(np.linspace(0, 0.9, m))
     fig, ax = plt.subplots(figsize=(7, 5))
+    # with no truth (arena.source = "ros2") the paths are the measured poses
+    no_truth = bool(np.isnan(rec.pose_true).all())
+    paths = rec.pose_meas if no_truth else rec.pose_true
     for i in range(m):
         ax.plot(rec.ref[:, i, 0], rec.ref[:, i, 1], "--", color=colors[i], lw=0.8)
-        ax.plot(rec.pose_true[:, i, 0], rec.pose_true[:, i, 1], "-", color=colors[i], lw=1.2, label=f"robot {i + 1}")
-        ax.plot(*rec.pose_true[0, i, :2], "o", color=colors[i])
+        ax.plot(paths[:, i, 0], paths[:, i, 1], "-", color=colors[i], lw=1.2, label=f"robot {i + 1}")
+        ax.plot(*paths[0, i, :2], "o", color=colors[i])
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{title}: paths (solid) and references (dashed)")
+    ax.set_title(f"{title}: {'measured paths' if no_truth else 'paths'} (solid) and references (dashed)")
     if m <= 8:
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -372,6 +372,8 @@ def _print_run_facts(summary):
         if p:
             print(f"latency {name.replace('_', ' ')}: p50 {p['p50']:.2f} ms, p90 {p['p90']:.2f} ms, "
                   f"p99 {p['p99']:.2f} ms, max {p['max']:.2f} ms (n={p['n']})")
+    if summary.get("bridge"):
+        print(f"truth: {summary['truth']}")
     for ev in summary.get("events") or []:
         print(f"event: {ev['event']}")
 
