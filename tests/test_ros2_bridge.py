@@ -159,6 +159,15 @@ def test_config_ros2_source_rules():
             config.resolve(raw)
 
 
+@pytest.mark.parametrize("argv,msg", [(["--ros-domain", "233"], "--ros-domain must be 0..232"),
+                                      (["--cmd-topic", "/cmd_vel"], "--cmd-topic: topic template"),
+                                      (["--pose-topic", "/r{i}/x y"], "--pose-topic: topic template")])
+def test_bridge_flags_refused_in_one_line(argv, msg):
+    from runtime_helpers import run_cli
+    p = run_cli("bridge", "--connect", "tcp/127.0.0.1:1", *argv, timeout=30, check=False)
+    assert p.returncode != 0 and msg in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
 # ---------------------------------------------------------------- live helpers
 CONFIG = """
 [experiment]

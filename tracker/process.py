@@ -63,6 +63,8 @@ class Tracker:
             self.stats_pub.put(wire.pack({"r": run, "op": "error", **node.identity("tracker", 0),
                                           "why": f"tracker: bad configuration: {exc}"}))
             return
+        if sc.cfg["arena"]["source"] != "sim":
+            return                          # real robots (arena.source = "ros2"): the bridge's run, not ours
         self.run, self.sc, self.rejected, self.perturb_seqs = run, sc, {}, set()
         self.lab = Lab(self.sc)
         self.lab.perturbations = []         # the supervisor hands them over on /perturb
