@@ -24,7 +24,7 @@ import pytest
 
 from formation import config, launch, ros2_wire, scenario, wire
 
-from runtime_helpers import ROOT, LiveSystem, formation_cmd, summary, write_config
+from runtime_helpers import ROOT, formation_cmd, summary, write_config
 
 rosbags = pytest.importorskip("rosbags.typesys", reason="rosbags not installed (pip install -e '.[test]')")
 pytest.importorskip("zenoh_ros2_sdk", reason="zenoh-ros2-sdk not installed (pip install -e '.[test]')")
@@ -199,7 +199,7 @@ def _config(tmp, fleet, source, duration):
 class RosLab:
     """A router, m stand-in ROS 2 robots (own processes), the bridge and m agents."""
 
-    def __init__(self, tmp: Path, fleet: str, cfg_path, domain=7, extra=None):
+    def __init__(self, tmp: Path, fleet: str, cfg_path, domain=7, extra=None, tracker=False):
         self.tmp, self.fleet, self.domain = tmp, fleet, domain
         sc = scenario.build(config.load(cfg_path))
         self.m = sc.m
@@ -221,6 +221,8 @@ class RosLab:
         self.wait_up()
         self._spawn("bridge", formation_cmd("bridge", "--connect", self.endpoint, "--fleet", fleet,
                                             "--ros-domain", domain))
+        if tracker:                                  # the simulated lab too, on the same fleet
+            self._spawn("tracker", formation_cmd("tracker", "--connect", self.endpoint, "--fleet", fleet))
         for i in range(1, self.m + 1):
             self._spawn(f"agent{i}", formation_cmd("agent", "--id", i, "--connect", self.endpoint, "--fleet", fleet))
 
@@ -302,10 +304,17 @@ def _first_zero_after(rows, t):
 
 # ---------------------------------------------------------------- end to end
 def test_e2e_four_ros2_robots_match_the_simulated_lab(tmp_path, roslab):
+    """Bridge and tracker both up on one fleet: each takes only its own runs (same agents)."""
     cfg = _config(tmp_path, "ros2e2e", "ros2", 20.0)
-    lab = roslab("ros2e2e", cfg)
+    lab = roslab("ros2e2e", cfg, tracker=True)
     p = lab.supervisor(cfg, tmp_path / "ros2")
     assert p.returncode == 0, p.stdout + p.stderr
+    # the same run on the simulated lab, with the same processes
+    sim_cfg = _config(tmp_path, "ros2e2e", "sim", 20.0)
+    t_sim = time.time()
+    q = lab.supervisor(sim_cfg, tmp_path / "sim")
+    t_sim_end = time.time()
+    assert q.returncode == 0, q.stdout + q.stderr
     s = summary(tmp_path / "ros2")
     assert s["error"] is None and s["mode"] == "realtime"
     assert s["truth"].startswith("none")
@@ -332,15 +341,10 @@ def test_e2e_four_ros2_robots_match_the_simulated_lab(tmp_path, roslab):
         got = {(r["v"], r["w"]) for r in moving}
         assert sum((float(v), float(w)) in got for v, w in cmd[ok]) >= 0.97 * ok.sum()
         assert rows[-1]["v"] == 0.0 and rows[-1]["w"] == 0.0        # stopped at the end
-    # the same run on the simulated lab
-    sim_cfg = _config(tmp_path, "ros2sim", "sim", 20.0)
-    sim = LiveSystem(tmp_path, 4, "ros2sim")
-    try:
-        q = sim.supervisor(sim_cfg, tmp_path / "sim")
-    finally:
-        sim.stop()
-    assert q.returncode == 0, q.stdout + q.stderr
+        assert not [r for r in rows if t_sim < r["t"] < t_sim_end]     # the bridge sat out the sim run
     ref = summary(tmp_path / "sim")
+    assert ref["truth"] == "simulated lab" and ref["bridge"] is None and ref["error"] is None
+    assert s["processes"][0]["role"] == "bridge" and ref["processes"][0]["role"] == "tracker"
     print(f"P_total ros2 {s['P_total']:.4f} sim {ref['P_total']:.4f}")
     assert s["P_total"] == pytest.approx(ref["P_total"], rel=0.10)
 
