@@ -11,9 +11,9 @@ A run with ``[arena] source = "ros2"`` (realtime only) is timed like the tracker
 run is at ``t0 + k dt`` on the wall clock, and a pose stamped ``s`` (its header stamp, seconds since
 the epoch) becomes frame ``k = round((s - t0) / dt)``, so the agents run unchanged. A robot is
 sent a zero Twist when the run ends, is aborted or the bridge stops, when its poses stop for
-:data:`POSE_TIMEOUT` (it is reported missing and not driven until they come back), and when its
-commands stop for :data:`COMMAND_TIMEOUT` (watchdog). ``formation.bridge.guard`` sends the zero
-Twists if this process dies without doing so (SIGKILL).
+:data:`gate.POSE_TIMEOUT` (it is reported missing and not driven until they come back), and when
+its commands stop for :data:`gate.COMMAND_TIMEOUT` (watchdog). The logic is :class:`gate.Gate`.
+``formation.bridge.guard`` sends the zero Twists if this process dies without doing so (SIGKILL).
 """
 from __future__ import annotations
 
@@ -27,10 +27,9 @@ import zenoh
 from formation import config, node, ros2_wire, scenario, wire
 from formation.config import ConfigError
 
+from .gate import Gate
+
 START_LEAD = 0.2            # s between "start" and frame 0, as the tracker
-POSE_TIMEOUT = 0.5          # s without a pose before a robot is reported missing and stopped
-COMMAND_TIMEOUT = 0.5       # s without a command before a moving robot is stopped
-FUTURE_STAMP = 1.0          # s: a pose stamped further ahead of this host's clock is rejected
 SAMPLES_MAX = 200_000
 NODE_NAME = "formation_bridge"
 
@@ -168,31 +167,16 @@ class Bridge:
 
     # ------------------------------------------------------------ one run
     def run_realtime(self):
+        """One run on the wall clock around :class:`Gate`; zero Twists to all at the end, whatever happens."""
         sc = self.sc
         m, dt, frames = sc.m, sc.dt, sc.frames
         run = self.run
         get = self.inbox.get
         links = self.links
         t0 = time.perf_counter() + START_LEAD
-        t0_wall = time.time() + START_LEAD
-        t_end = t0 + frames * dt
-        last_k = [-1] * m
-        last_stamp = [0.0] * m
-        last_pose = [t0] * m             # perf time of each robot's last pose (frame 0's time at first)
-        last_cmd = [t0] * m
-        applied_k = [-1] * m
-        moving = [False] * m
-        missing = [False] * m
+        gate = Gate(m, dt, frames, time.time() + START_LEAD, t0)
         fwd = [(-1, 0.0)] * m            # (k, perf time) of each robot's last forwarded pose
-        poses_in = [0] * m
-        twists_out = [0] * m
-        outside = [0]                    # poses stamped before frame 0 or after the last frame
-        stops = {"end": 0, "missing": 0, "watchdog": 0}
-        events = []
         lat = []
-
-        def event(text):
-            events.append({"wall_s": round(time.perf_counter() - t0 + START_LEAD, 3), "event": text})
 
         def on_pose(i, payload, att, now):
             try:
@@ -201,23 +185,11 @@ class Bridge:
             except wire.Reject as r:
                 self.reject(str(r))
                 return
-            if stamp > time.time() + FUTURE_STAMP:
-                self.reject("future")
+            k, why = gate.pose(i, stamp, time.time(), now)
+            if k is None:
+                if why:
+                    self.reject(why)
                 return
-            k = int(round((stamp - t0_wall) / dt))
-            if k <= last_k[i]:
-                if stamp <= last_stamp[i] + 0.5 * dt:
-                    self.reject("stale pose")
-                    return
-                k = last_k[i] + 1           # two poses rounded onto one frame: the later takes the next
-            if k < 0 or k >= frames:            # before frame 0 or after the end: not an error, but a
-                outside[0] += 1                 # robot whose clock is off shows up here (and goes missing)
-                return
-            last_k[i], last_stamp[i], last_pose[i] = k, stamp, now
-            poses_in[i] += 1
-            if missing[i]:
-                missing[i] = False
-                event(f"robot {i + 1}: poses back at frame {k}")
             fwd[i] = (k, now)
             self.pose_pubs[i].put(wire.encode_pose(run, k, i + 1, (x, y, th), True, time.time()))
 
@@ -227,35 +199,16 @@ class Bridge:
             except wire.Reject as r:
                 self.reject(str(r))
                 return
-            if k <= applied_k[i] or k > last_k[i]:
-                self.reject("stale command")
+            why = gate.command(i, k, v, w, now)
+            if why:
+                self.reject(why)
                 return
-            if missing[i]:
-                self.reject("robot missing")
-                return
-            applied_k[i] = k
             links[i].send(v, w)
-            twists_out[i] += 1
-            last_cmd[i] = now
-            moving[i] = v != 0.0 or w != 0.0
             if fwd[i][0] == k and len(lat) < SAMPLES_MAX:
                 lat.append(1000.0 * (now - fwd[i][1]))
 
-        def check(now):
-            for i in range(m):
-                if not missing[i] and now - last_pose[i] > POSE_TIMEOUT:
-                    missing[i] = True
-                    links[i].send(0.0, 0.0)
-                    moving[i] = False
-                    stops["missing"] += 1
-                    event(f"robot {i + 1}: no pose for {POSE_TIMEOUT:g} s (last frame {last_k[i]}): "
-                          f"reported missing, sent a zero Twist, not driven until its poses come back")
-                elif moving[i] and now - last_cmd[i] > COMMAND_TIMEOUT:
-                    links[i].send(0.0, 0.0)
-                    moving[i] = False
-                    stops["watchdog"] += 1
-
         error = None
+        t_end = t0 + frames * dt
         t_check = t0 + dt
         try:
             while True:
@@ -263,7 +216,7 @@ class Bridge:
                 if now >= t_end:
                     break
                 if now >= t_check:
-                    check(now)
+                    self.stop_robots(gate.check(now))
                     t_check = now + dt
                 ev = get(min(t_check, t_end) - now)
                 if ev is None:
@@ -283,21 +236,18 @@ class Bridge:
             error = str(stop)
         finally:
             self.stop_robots()
-            stops["end"] += m
-        lost = [i + 1 for i in range(m) if poses_in[i] == 0]
-        if lost:
-            event(f"robot(s) {lost}: no pose at all during the run")
+        gate.finish(time.perf_counter())
         return {"error": error, "frames_done": None if error else frames, "lat_cmd_ms": lat,
-                "missing_cmds": int(sum(frames - t for t in twists_out)), "watchdog_stops": stops["watchdog"],
-                "loop_wall_s": time.perf_counter() - t0, "events": events,
+                "missing_cmds": int(sum(frames - n for n in gate.twists_out)),
+                "watchdog_stops": gate.stops["watchdog"], "loop_wall_s": time.perf_counter() - t0,
+                "events": gate.events,
                 "bridge": {"distro": ros2_wire.DISTRO, "rmw": ros2_wire.RMW_RELEASE, "domain": self.domain,
                            "pose_type": self.pose_type.name,
                            "cmd_topics": [ln.cmd_topic for ln in links[:m]],
                            "pose_topics": [ln.pose_topic for ln in links[:m]],
-                           "poses_in": poses_in, "twists_out": twists_out, "poses_outside_run": outside[0],
-                           "missing_poses": {str(i + 1): frames - poses_in[i] for i in range(m)
-                                             if poses_in[i] < frames},
-                           "zero_twists": stops}}
+                           "poses_in": gate.poses_in, "twists_out": gate.twists_out,
+                           "poses_outside_run": gate.outside, "missing_poses": gate.missing_poses(),
+                           "zero_twists": {"end": m, **gate.stops}}}
 
     def run_frames(self):
         result = self.run_realtime()

@@ -11,7 +11,7 @@ The robot (namespace ``/robot<i>``, node ``robot<i>_driver``):
 - integrates the unicycle exactly (arcs) with the e-puck wheel limits, the command held from its
   arrival (zero-order hold);
 - publishes ``/robot<i>/pose`` (``geometry_msgs/msg/PoseStamped``, frame ``world``, stamped with
-  the wall clock) at ``--rate`` Hz.
+  the wall clock) at ``--rate`` Hz; with ``--odom`` ``/robot<i>/odom`` (``nav_msgs/msg/Odometry``).
 
 Every Twist received is appended to ``--log`` as a JSON line ``{"t", "v", "w", "seq"}`` (wall
 clock s); at exit a last line ``{"summary": ...}``. ``--stop-poses-after S`` stops the poses S s
@@ -41,6 +41,10 @@ MSG_DEFS = [
     ("geometry_msgs/msg/PoseStamped", "std_msgs/Header header\nPose pose\n"),
     ("geometry_msgs/msg/Vector3", "float64 x\nfloat64 y\nfloat64 z\n"),
     ("geometry_msgs/msg/Twist", "Vector3 linear\nVector3 angular\n"),
+    ("geometry_msgs/msg/PoseWithCovariance", "Pose pose\nfloat64[36] covariance\n"),
+    ("geometry_msgs/msg/TwistWithCovariance", "Twist twist\nfloat64[36] covariance\n"),
+    ("nav_msgs/msg/Odometry", "std_msgs/Header header\nstring child_frame_id\n"
+                              "geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n"),
 ]
 DEFS = dict(MSG_DEFS)
 WHEEL_MAX = 0.129     # m/s, e-puck
@@ -107,9 +111,10 @@ class Robot:
                                      type_hash=store.hash_rihs01("geometry_msgs/msg/Twist"),
                                      node_name=f"robot{i}_driver", namespace=ns, domain_id=args.domain,
                                      router_ip=host, router_port=int(port))
-        self.pub = ROS2Publisher(f"{ns}/pose", "geometry_msgs/msg/PoseStamped",
-                                 msg_definition=DEFS["geometry_msgs/msg/PoseStamped"],
-                                 type_hash=store.hash_rihs01("geometry_msgs/msg/PoseStamped"),
+        self.odom = args.odom
+        ptype = "nav_msgs/msg/Odometry" if self.odom else "geometry_msgs/msg/PoseStamped"
+        self.pub = ROS2Publisher(f"{ns}/odom" if self.odom else f"{ns}/pose", ptype, msg_definition=DEFS[ptype],
+                                 type_hash=store.hash_rihs01(ptype),
                                  node_name=f"robot{i}_localization", namespace=ns, domain_id=args.domain,
                                  router_ip=host, router_port=int(port))
 
@@ -139,7 +144,17 @@ class Robot:
         header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="world")
         q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * self.th), w=math.cos(0.5 * self.th))
         p = T["geometry_msgs/msg/Point"](x=self.x, y=self.y, z=0.0)
-        return {"header": header, "pose": T["geometry_msgs/msg/Pose"](position=p, orientation=q)}
+        pose = T["geometry_msgs/msg/Pose"](position=p, orientation=q)
+        if not self.odom:
+            return {"header": header, "pose": pose}
+        import numpy as np
+        v, w = limited(self.v, self.w)
+        vec = T["geometry_msgs/msg/Vector3"]
+        twist = T["geometry_msgs/msg/Twist"](linear=vec(x=v, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=w))
+        cov = np.zeros(36)
+        return {"header": header, "child_frame_id": "base_link",
+                "pose": T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+                "twist": T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov)}
 
     def run(self, stop: threading.Event):
         period = 1.0 / self.rate
@@ -183,6 +198,7 @@ def main(argv=None):
     ap.add_argument("--pose", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("X", "Y", "THETA"))
     ap.add_argument("--rate", type=float, default=30.0, help="pose rate, Hz (the camera rate)")
     ap.add_argument("--stop-poses-after", type=float, default=None, metavar="S")
+    ap.add_argument("--odom", action="store_true", help="publish nav_msgs/msg/Odometry on /robot<i>/odom instead")
     ap.add_argument("--log", default=None)
     args = ap.parse_args(argv)
     os.environ.setdefault("RUST_LOG", "error")

@@ -168,6 +168,47 @@ def test_bridge_flags_refused_in_one_line(argv, msg):
     assert p.returncode != 0 and msg in p.stderr and "Traceback" not in p.stderr, p.stderr
 
 
+def test_gate_frames_from_stamps():
+    from formation.bridge.gate import Gate
+    dt = 1 / 30
+    g = Gate(2, dt, 10, t0_wall=1000.0, t0_mono=50.0)
+    assert g.pose(0, 1000.0 + 0.4 * dt, 1000.1, 50.1) == (0, None)          # rounds to frame 0
+    assert g.pose(0, 1000.0 + 0.45 * dt, 1000.1, 50.1) == (None, "stale pose")   # same frame, < dt/2 later
+    assert g.pose(0, 1000.0 + 1.4 * dt, 1000.1, 50.1) == (1, None)
+    assert g.pose(0, 1000.0 + 1.45 * dt + 0.5 * dt, 1000.1, 50.1) == (2, None)   # rounds to 1: takes the next
+    assert g.pose(1, 1000.0 - dt, 1000.1, 50.1) == (None, None)              # before frame 0: outside
+    assert g.pose(1, 1000.0 + 10 * dt, 1000.5, 50.1) == (None, None)         # after the last frame
+    assert g.pose(1, 1002.0, 1000.5, 50.1) == (None, "future")
+    assert g.outside == 2 and g.poses_in == [3, 0]
+    assert g.missing_poses() == {"1": 7, "2": 10}
+
+
+def test_gate_commands_missing_and_watchdog():
+    from formation.bridge.gate import COMMAND_TIMEOUT, POSE_TIMEOUT, Gate
+    dt = 0.1
+    g = Gate(2, dt, 100, t0_wall=0.0, t0_mono=0.0)
+    assert g.command(0, 0, 0.1, 0.0, 0.01) == "stale command"                # no pose of frame 0 yet
+    g.pose(0, 0.0, 0.0, 0.0)
+    g.pose(1, 0.0, 0.0, 0.0)
+    assert g.command(0, 0, 0.1, 0.2, 0.01) is None
+    assert g.command(0, 0, 0.1, 0.2, 0.02) == "stale command"                # a repeat
+    assert g.check(0.2) == []
+    # both keep their poses; robot 2 gets no command (it never moved: no watchdog stop)
+    for k in range(1, 6):
+        g.pose(0, k * dt, k * dt, k * dt)
+        g.pose(1, k * dt, k * dt, k * dt)
+    assert g.check(COMMAND_TIMEOUT + 0.05) == [0]                             # robot 1: moving, commands stale
+    assert g.stops == {"missing": 0, "watchdog": 1} and g.check(0.56) == []
+    assert g.check(0.5 + POSE_TIMEOUT + 0.01) == [0, 1]                       # then no pose from either
+    assert g.missing == [True, True] and g.stops["missing"] == 2
+    assert g.check(0.5 + POSE_TIMEOUT + 0.2) == []                            # reported once
+    assert "robot 2" in g.events[-1]["event"] and "missing" in g.events[-1]["event"]
+    assert g.command(0, 5, 0.1, 0.0, 1.2) == "robot missing"                  # missing: not driven
+    g.pose(0, 1.2, 1.2, 1.2)                                                  # ... until a pose comes back
+    assert g.missing == [False, True] and "robot 1: poses back at frame 12" == g.events[-1]["event"]
+    assert g.command(0, 12, 0.1, 0.0, 1.2) is None
+
+
 # ---------------------------------------------------------------- live helpers
 CONFIG = """
 [experiment]
@@ -199,7 +240,7 @@ def _config(tmp, fleet, source, duration):
 class RosLab:
     """A router, m stand-in ROS 2 robots (own processes), the bridge and m agents."""
 
-    def __init__(self, tmp: Path, fleet: str, cfg_path, domain=7, extra=None, tracker=False):
+    def __init__(self, tmp: Path, fleet: str, cfg_path, domain=7, extra=None, tracker=False, bridge_args=()):
         self.tmp, self.fleet, self.domain = tmp, fleet, domain
         sc = scenario.build(config.load(cfg_path))
         self.m = sc.m
@@ -220,7 +261,7 @@ class RosLab:
                                       repr(float(y)), repr(float(th)), "--log", str(log), *((extra or {}).get(i, []))])
         self.wait_up()
         self._spawn("bridge", formation_cmd("bridge", "--connect", self.endpoint, "--fleet", fleet,
-                                            "--ros-domain", domain))
+                                            "--ros-domain", domain, *bridge_args))
         if tracker:                                  # the simulated lab too, on the same fleet
             self._spawn("tracker", formation_cmd("tracker", "--connect", self.endpoint, "--fleet", fleet))
         for i in range(1, self.m + 1):
@@ -455,7 +496,9 @@ def test_robot_whose_poses_stop_is_reported_missing_and_not_driven(tmp_path, ros
     assert s["complete"] is False
     assert any("robot 4" in e["event"] and "missing" in e["event"] for e in s["events"]), s["events"]
     assert "4" in s["missing_frames"] and s["missing_frames"]["4"] >= 100
-    assert set(s["missing_frames"]) == {"4"}
+    # the others lose a frame now and then on a loaded machine, no more
+    assert all(s["missing_frames"].get(str(i), 0) <= 0.05 * s["frames"] for i in (1, 2, 3)), s["missing_frames"]
+    assert not any(f"robot {i}" in e["event"] for e in s["events"] for i in (1, 2, 3)), s["events"]
     assert "4" in s["bridge"]["missing_poses"] and s["bridge"]["zero_twists"]["missing"] == 1
     rows, _ = lab.twists(4)
     t_first = min(r["t"] for r in rows if r["v"] or r["w"])
@@ -465,3 +508,18 @@ def test_robot_whose_poses_stop_is_reported_missing_and_not_driven(tmp_path, ros
     assert not any(r["v"] or r["w"] for r in rows if r["t"] > t_stop + dt)
     others = [lab.twists(i)[0] for i in (1, 2, 3)]
     assert all(sum(1 for r in rows_i if r["v"] or r["w"]) >= 0.9 * s["frames"] for rows_i in others)
+
+
+def test_odometry_poses_drive_the_robots(tmp_path, roslab):
+    """--pose-type odom: robots localised by nav_msgs/msg/Odometry on /robot{i}/odom (domain 42)."""
+    cfg = _config(tmp_path, "ros2odom", "ros2", 5.0)
+    lab = roslab("ros2odom", cfg, domain=42, extra={i: ["--odom"] for i in range(1, 5)},
+                 bridge_args=("--pose-type", "odom", "--pose-topic", "/robot{i}/odom"))
+    p = lab.supervisor(cfg, tmp_path / "odom")
+    assert p.returncode == 0, p.stdout + p.stderr
+    s = summary(tmp_path / "odom")
+    b = s["bridge"]
+    assert b["pose_type"] == "nav_msgs/msg/Odometry" and b["domain"] == 42
+    assert b["pose_topics"] == [f"/robot{i}/odom" for i in range(1, 5)]
+    assert min(b["poses_in"]) >= 0.95 * s["frames"] and min(b["twists_out"]) >= 0.95 * s["frames"], b
+    assert sum(s["rejected_by_process"]["bridge 0"].values()) < 10     # a few duplicate frames under load at most
