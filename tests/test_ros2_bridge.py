@@ -523,3 +523,19 @@ def test_odometry_poses_drive_the_robots(tmp_path, roslab):
     assert b["pose_topics"] == [f"/robot{i}/odom" for i in range(1, 5)]
     assert min(b["poses_in"]) >= 0.95 * s["frames"] and min(b["twists_out"]) >= 0.95 * s["frames"], b
     assert sum(s["rejected_by_process"]["bridge 0"].values()) < 10     # a few duplicate frames under load at most
+
+
+def test_formation_run_starts_the_bridge_not_the_tracker(tmp_path):
+    """`formation run` with arena.source = "ros2" and no robot on its router: every robot is missing."""
+    from runtime_helpers import run_cli
+    cfg = write_config(tmp_path / "run.toml", '[experiment]\nduration = 2.0\nmode = "realtime"\nfleet = "ros2run"\n'
+                                              '[arena]\nsource = "ros2"\n')
+    p = run_cli("run", "--config", cfg, "--out", tmp_path / "out", timeout=120, check=False)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert (tmp_path / "out" / "logs" / "bridge.log").exists()
+    assert not (tmp_path / "out" / "logs" / "tracker.log").exists()
+    s = summary(tmp_path / "out")
+    assert s["processes"][0]["role"] == "bridge" and s["truth"].startswith("none")
+    assert s["complete"] is False and s["bridge"]["poses_in"] == [0, 0, 0, 0]
+    assert sum("missing" in e["event"] for e in s["events"]) == 4
+    assert "truth: none" in p.stdout
