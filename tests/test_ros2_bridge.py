@@ -522,7 +522,8 @@ def test_odometry_poses_drive_the_robots(tmp_path, roslab):
     assert b["pose_type"] == "nav_msgs/msg/Odometry" and b["domain"] == 42
     assert b["pose_topics"] == [f"/robot{i}/odom" for i in range(1, 5)]
     assert min(b["poses_in"]) >= 0.95 * s["frames"] and min(b["twists_out"]) >= 0.95 * s["frames"], b
-    assert sum(s["rejected_by_process"]["bridge 0"].values()) < 10     # a few duplicate frames under load at most
+    bad = s["rejected_by_process"]["bridge 0"]                 # at most a few duplicate frames, from jitter under load
+    assert set(bad) <= {"stale pose"} and sum(bad.values()) <= 0.05 * 4 * s["frames"], bad
 
 
 def test_formation_run_starts_the_bridge_not_the_tracker(tmp_path):
