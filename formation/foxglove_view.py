@@ -174,27 +174,36 @@ def scene_update(t_ns, q, ref, ref_heading, receivers, senders, paths=None):
     return fm.SceneUpdate(entities=ents)
 
 
-def link_schedule(sc, run_id=None):
+def link_schedule(sc, run_id=None, xi=None):
     """Error messages delivered per edge at each frame by the exchange rules: ``(msgs, bytes)``.
 
     Both ``(l, E)`` int arrays; edges in the scenario's order (``sc.receivers``/``sc.senders``).
     At frame k receiver i takes sender j's message of frame ``s = wanted_frame(k)`` when s is new
     and the message is not lost (:mod:`formation.exchange`); its payload is
     ``wire.error_size(run_id, s)`` bytes. This is what a lockstep run delivers, exactly; a
-    realtime run delivers it up to timing.
+    realtime run delivers it up to timing. With ``trigger = "event"`` who published depends on the
+    errors: ``xi`` ``(n, m, 4)`` (the record's, frames 0..n-1) gives the schedule of those n frames
+    (hold markers are not error messages and are not counted).
     """
     run_id = run_id or "00000000"
     c = sc.comm
     E = len(sc.receivers)
-    msgs = np.zeros((sc.frames, E), np.int64)
-    nbytes = np.zeros((sc.frames, E), np.int64)
+    event = c.get("trigger") == "event"
+    if event and xi is None:
+        raise ValueError("link_schedule: the event trigger needs the errors xi")
+    pub = exchange.publications(c, sc.dt, xi) if event else None
+    frames = len(pub) if event else sc.frames
+    msgs = np.zeros((frames, E), np.int64)
+    nbytes = np.zeros((frames, E), np.int64)
     last = -1
-    for k in range(sc.frames):
+    for k in range(frames):
         s = exchange.wanted_frame(k, c["share_every"], c["delay_frames"])
         if s < 0 or s == last:
             continue
         last = s
         arrive = ~exchange.lost(sc.seed, sc.receivers, sc.senders, s, c["loss"])
+        if event:
+            arrive &= pub[s][sc.senders]
         msgs[k] = arrive
         nbytes[k] = arrive * wire.error_size(run_id, s)
     return msgs, nbytes

@@ -63,7 +63,7 @@ def _write_messages(ch, rec, summary, sc):
     running = fv.running_indicators(rec.xi[rows], rec.ref[rows], rec.pose_meas[rows][:, :, :2],
                                     e["mu_ind"], e["mu_form"]) if rows.any() else None
     r_of_k = np.cumsum(rows) - 1                 # index into the running arrays of the complete frames
-    link_msgs, link_bytes = fv.link_schedule(sc, summary.get("run_id"))
+    link_msgs, link_bytes = fv.link_schedule(sc, summary.get("run_id"), rec.xi)
     F = fv.frames_per_window(sc)
     events = fv.run_events(summary, sc)
     ei = 0
