@@ -93,6 +93,7 @@ class Robot:
         self.t_first_move = None
         self.log = open(args.log, "a", buffering=1) if args.log else None
         self.received = self.bad_attachment = self.published = 0
+        self.t_last_pose = None
         i, ns = args.robot, f"/robot{args.robot}"
         robot = self
 
@@ -175,11 +176,13 @@ class Robot:
                 fields = self.pose_msg(now)
             self.pub.publish(**fields)
             self.published += 1
+            self.t_last_pose = now
 
     def close(self):
         if self.log:
             self.log.write(json.dumps({"summary": {
                 "received": self.received, "bad_attachment": self.bad_attachment, "published": self.published,
+                "last_pose_t": self.t_last_pose,
                 "pose": [self.x, self.y, self.th], "last": [self.v, self.w]}}) + "\n")
             self.log.close()
         for e in (self.sub, self.pub):

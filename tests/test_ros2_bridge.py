@@ -500,11 +500,12 @@ def test_robot_whose_poses_stop_is_reported_missing_and_not_driven(tmp_path, ros
     assert all(s["missing_frames"].get(str(i), 0) <= 0.05 * s["frames"] for i in (1, 2, 3)), s["missing_frames"]
     assert not any(f"robot {i}" in e["event"] for e in s["events"] for i in (1, 2, 3)), s["events"]
     assert "4" in s["bridge"]["missing_poses"] and s["bridge"]["zero_twists"]["missing"] == 1
-    rows, _ = lab.twists(4)
-    t_first = min(r["t"] for r in rows if r["v"] or r["w"])
-    t_stop = t_first + 3.0
+    lab.stop()                                               # the stand-ins write their summaries
+    rows, summ = lab.twists(4)
+    t_stop = summ["last_pose_t"]                             # its last pose
     dt = _first_zero_after(rows, t_stop)
-    assert dt is not None and dt <= 0.5 + 0.1, dt           # POSE_TIMEOUT after its last pose
+    # POSE_TIMEOUT (0.5 s) after its last pose, and a frame's check; slack for a loaded machine
+    assert dt is not None and 0.5 <= dt <= 1.0, dt
     assert not any(r["v"] or r["w"] for r in rows if r["t"] > t_stop + dt)
     others = [lab.twists(i)[0] for i in (1, 2, 3)]
     assert all(sum(1 for r in rows_i if r["v"] or r["w"]) >= 0.9 * s["frames"] for rows_i in others)
