@@ -105,6 +105,8 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
     ``secure``: throwaway keys (removed afterwards) and every role over mutual TLS.
     """
     m, cfg = robots_needed(config_path)
+    if secure and cfg["arena"]["source"] == "ros2":
+        raise config_mod.ConfigError("--secure: the ROS 2 bridge (arena.source = \"ros2\") has no --keys yet")
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
     port = free_port()

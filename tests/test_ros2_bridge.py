@@ -541,3 +541,10 @@ def test_formation_run_starts_the_bridge_not_the_tracker(tmp_path):
     assert s["complete"] is False and s["bridge"]["poses_in"] == [0, 0, 0, 0]
     assert sum("missing" in e["event"] for e in s["events"]) == 4
     assert "truth: none" in p.stdout
+
+
+def test_formation_run_secure_refuses_ros2_in_one_line(tmp_path):
+    from runtime_helpers import run_cli
+    cfg = write_config(tmp_path / "s.toml", '[experiment]\nmode = "realtime"\n[arena]\nsource = "ros2"\n')
+    p = run_cli("run", "--secure", "--config", cfg, "--out", tmp_path / "out", timeout=60, check=False)
+    assert p.returncode == 2 and "no --keys yet" in p.stderr and "Traceback" not in p.stderr, p.stderr
