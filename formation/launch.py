@@ -105,6 +105,8 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
     ``secure``: throwaway keys (removed afterwards) and every role over mutual TLS.
     """
     m, cfg = robots_needed(config_path)
+    if secure and cfg["arena"]["source"] == "ros2":
+        raise config_mod.ConfigError("--secure: the ROS 2 bridge (arena.source = \"ros2\") has no --keys yet")
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
     port = free_port()
@@ -133,10 +135,11 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
     try:
         router = system.spawn("router", ["router", "--listen", endpoint, *keys])
         wait_port(port, ROUTER_TIMEOUT, router)
-        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet, *keys])
+        lab = "bridge" if cfg["arena"]["source"] == "ros2" else "tracker"   # ros2: domain from FORMATION_ROS_DOMAIN
+        system.spawn(lab, [lab, "--connect", endpoint, "--fleet", fleet, *keys])
         for i in range(1, m + 1):
             system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet, *keys])
-        print(f"formation run: router {endpoint}, tracker, {m} agent(s), supervisor "
+        print(f"formation run: router {endpoint}, {lab}, {m} agent(s), supervisor "
               f"(logs in {system.logs}){', mutual TLS with throwaway keys' if secure else ''}",
               file=stream, flush=True)
         sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),

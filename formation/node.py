@@ -118,11 +118,13 @@ class Inbox:
             return ev[0], ev[1], ev[3]()
         return ev
 
-    def subscribe(self, session, key, tag, cap=wire.MAX_PAYLOAD, decode=None, latest=False, bound=FIFO_BOUND):
+    def subscribe(self, session, key, tag, cap=wire.MAX_PAYLOAD, decode=None, latest=False, bound=FIFO_BOUND,
+                  attachment=False):
         """Subscriber whose samples arrive as ``(tag, key, value)``.
 
         ``value`` is the payload bytes, or ``decode(key, bytes)`` when given. ``latest``: decode
         returns ``(frame, value)`` and only the newest frames per key wait in the queue.
+        ``attachment`` (FIFO only): the bytes are ``(payload, attachment or None)`` instead.
         """
         put = self.q.put
         count = self.count
@@ -146,6 +148,8 @@ class Inbox:
                 return
             k = str(s.key_expr)
             value = p.to_bytes()
+            if attachment:
+                value = (value, None if s.attachment is None else s.attachment.to_bytes())
             if decode is not None:
                 try:
                     value = decode(k, value)

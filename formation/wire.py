@@ -277,7 +277,7 @@ def decode_truth(payload, run, m, frames=None):
 # fields a decoder does not know are left out of what it returns (add new ones to the schema).
 
 RUN_OPS = ("prepare", "start", "end", "abort")
-ROLES = ("agent", "tracker")
+ROLES = ("agent", "tracker", "bridge")      # the bridge (ROS 2 robots) stands in for the tracker
 
 
 class RunMsg(tuple):
@@ -393,7 +393,8 @@ STATS_SCHEMA = {
     "done": {**_IDENTITY, "error": "text?", "frames_done": "int0?", "lat_cmd_ms": "floats",
              "loop_wall_s": "float?", "late_frames": "int0", "missing_cmds": "int0", "watchdog_stops": "int0",
              "missing_robots": "intlist", "perturbations_applied": "applied", "rejected": "counts",
-             "resent_frames": "int0", "duplicates": "int0", "superseded": "int0"},
+             "resent_frames": "int0", "duplicates": "int0", "superseded": "int0",
+             "events": "events", "bridge": "map"},               # the last two: the ROS 2 bridge's
     "perturb-ack": {**_IDENTITY, "n": "int0", "seq": "text?"},
     "perturb-error": {**_IDENTITY, "why": "text", "seq": "text?"},
 }
@@ -437,6 +438,13 @@ def _check(kind, v):
         if type(v) is list and len(v) <= ID_MAX and all(
                 type(x) is list and len(x) == 3 and all(type(n) is int and n >= 0 for n in x) for x in v):
             return v
+    elif kind == "events":
+        if type(v) is list and len(v) <= 10_000 and all(
+                type(e) is dict and type(e.get("event")) is str and len(e["event"]) <= TEXT_MAX for e in v):
+            return v
+    elif kind == "map":
+        if type(v) is dict and all(type(a) is str for a in v):
+            return v
     elif kind == "applied":
         if type(v) is list and len(v) <= 10_000 and all(
                 type(a) is dict and type(a.get("frame")) is int and _num_ok(a.get("t"))
@@ -476,7 +484,7 @@ def decode_stats(payload, key=None) -> dict:
     role, ident = obj.get("role"), obj.get("id")
     if role not in ROLES:
         raise Reject("bad role")
-    if type(ident) is not int or not ((role == "tracker" and ident == 0) or (role == "agent" and 1 <= ident <= ID_MAX)):
+    if type(ident) is not int or not ((role != "agent" and ident == 0) or (role == "agent" and 1 <= ident <= ID_MAX)):
         raise Reject("bad id")
     if key is not None and not key.endswith(f"/stats/{role}/{ident}"):
         raise Reject("wrong sender")
@@ -504,7 +512,7 @@ def participant_of_key(key: str):
     if role not in ROLES or not (ident.isascii() and ident.isdigit() and len(ident) <= 6):
         return None
     n = int(ident)
-    if (role == "tracker" and n != 0) or (role == "agent" and not 1 <= n <= ID_MAX):
+    if (role != "agent" and n != 0) or (role == "agent" and not 1 <= n <= ID_MAX):
         return None
     return role, n
 

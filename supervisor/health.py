@@ -21,11 +21,12 @@ def null_empty(ind: dict, have_cmd) -> dict:
 
 
 def degraded(summary: dict, have_truth) -> list[str]:
-    """Reasons the run is not a clean, complete run (empty when it is one)."""
+    """Reasons the run is not a clean, complete run (empty when it is one); ``have_truth`` is None
+    for a run without truth (real robots)."""
     out = []
     if summary.get("error"):
         out.append(f"failed: {summary['error']}")
-    lost_truth = int((~have_truth).sum())
+    lost_truth = 0 if have_truth is None else int((~have_truth).sum())
     if lost_truth:
         out.append(f"{lost_truth} frame(s) of truth missing from the record")
     for robot, n in sorted((summary.get("missing_frames") or {}).items(), key=lambda x: int(x[0])):

@@ -50,6 +50,11 @@ class RunFailed(RuntimeError):
     pass
 
 
+def lab_role(cfg):
+    """Who measures the poses: the tracker (simulated lab) or the ROS 2 bridge (arena.source)."""
+    return ("tracker", 0) if cfg["arena"]["source"] == "sim" else ("bridge", 0)
+
+
 class Supervisor:
     def __init__(self, session, fleet, log=None):
         self.s = session
@@ -289,6 +294,8 @@ class Supervisor:
                    + "".join(f" ({b})" for b in self._busy(needed)[:3]),
                    resend=lambda: self.run_pub.put(prepare))
         self._check_errors(needed)
+        if needed[0] != ("tracker", 0):
+            return                          # the bridge: real robots take no perturbations
         seq = uuid.uuid4().hex[:6]          # the tracker answers each perturb message by its seq
         perturb = wire.encode_perturb(run, seq, cfg["perturbation"])
         self._wait(lambda: self._perturb_answer(seq) is not None, PREPARE_TIMEOUT,
@@ -309,7 +316,7 @@ class Supervisor:
         sc = scenario.build(cfg)
         m = sc.m
         realtime = cfg["experiment"]["mode"] == "realtime"
-        needed = [("tracker", 0)] + [("agent", i) for i in range(1, m + 1)]
+        needed = [lab_role(cfg)] + [("agent", i) for i in range(1, m + 1)]
         absent = lambda: (self._names([w for w in needed if w not in self.alive])  # noqa: E731
                           + f" (alive on fleet {self.fleet!r} through the same router?)")
         self._wait(lambda: all(w in self.alive for w in needed), wait_alive, absent)
@@ -392,7 +399,7 @@ class Supervisor:
         last_progress = (time.perf_counter(), -1)
         t_say = time.perf_counter() + 2.0
         t_check = 0.0
-        tracker = self.replies.setdefault(("tracker", 0), {})
+        tracker = self.replies.setdefault(needed[0], {})       # the tracker, or the ROS 2 bridge
         start = wire.encode_start(self.run)
         t_start = time.perf_counter() + RESEND
         while "done" not in tracker:
@@ -400,7 +407,7 @@ class Supervisor:
             now = time.perf_counter()
             if now < t_check:
                 continue
-            if now >= t_start and not rec.have_truth.any():     # the start may have been lost: say it again
+            if now >= t_start and not rec.frames_seen():     # the start may have been lost: say it again
                 self.run_pub.put(start)
                 t_start = now + RESEND
             t_check = now + 0.2                    # the checks below, five times a second
@@ -412,7 +419,7 @@ class Supervisor:
                 if gone:
                     raise RunFailed(f"{self._names(gone)} lost during a lockstep run (liveliness token gone "
                                     f"for more than {LOST_GRACE:g} s)")
-            n = int(rec.have_truth.sum())
+            n = rec.frames_seen()
             if now >= t_say:
                 self.log(f"frame {n}/{sc.frames} ({100.0 * n / sc.frames:.0f}%)")
                 t_say = now + 2.0
@@ -421,6 +428,7 @@ class Supervisor:
             elif now - last_progress[0] > IDLE_TIMEOUT:
                 raise RunFailed(f"no progress for {IDLE_TIMEOUT:g} s at frame {n}")
         done = tracker["done"]
+        self.events += [e for e in done.get("events") or [] if isinstance(e, dict)]    # the bridge's
         # drain what is still in flight
         t_drain = time.perf_counter() + (0.5 if realtime else 5.0)
         while time.perf_counter() < t_drain and not rec.complete():
@@ -435,7 +443,7 @@ class Supervisor:
         """Ask the tracker for the truth frames the record misses (lost on the way), and record them."""
         rec = self.recorder
         missing = (~rec.have_truth).nonzero()[0]
-        if missing.size == 0:
+        if missing.size == 0 or not rec.truth:        # a ROS 2 run has no truth to collect
             return
         key = wire.truth_history_key(self.fleet)
         m, frames = rec.sc.m, rec.sc.frames
@@ -525,6 +533,9 @@ class Supervisor:
             "commands_not_as_applied": self.recorder.cmd_not_applied,
             "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
                                                   "perturbations_applied", "loop_wall_s") if k in done},
+            "truth": ("none: arena.source = \"ros2\", the poses are the robots' own localization"
+                      if not self.recorder.truth else "simulated lab"),
+            "bridge": done.get("bridge") if not self.recorder.truth else None,
             "events": self.events,
             "processes": processes,
             "wall_time_s": wall,
@@ -540,7 +551,7 @@ class Supervisor:
                             "rejoined": sorted(i for i, s in agent_stats.items() if s.get("rejoined"))},
             "config": sc.cfg,
         })
-        out["degraded"] = health.degraded(out, self.recorder.have_truth)
+        out["degraded"] = health.degraded(out, self.recorder.have_truth if self.recorder.truth else None)
         out["complete"] = bool(out["complete"]) and not out["degraded"]
         return out
 
@@ -604,6 +615,8 @@ def _print_run_facts(summary):
         if p:
             print(f"latency {name.replace('_', ' ')}: p50 {p['p50']:.2f} ms, p90 {p['p90']:.2f} ms, "
                   f"p99 {p['p99']:.2f} ms, max {p['max']:.2f} ms (n={p['n']})")
+    if summary.get("bridge"):
+        print(f"truth: {summary['truth']}")
     for ev in summary.get("events") or []:
         print(f"event: {ev['event']}")
 

@@ -125,6 +125,8 @@ class Tracker:
             self.reject("bad config")
             self.send("error", run=run, why=f"tracker: bad configuration: {exc}")
             return
+        if sc.cfg["arena"]["source"] != "sim":
+            return                          # real robots (arena.source = "ros2"): the bridge's run, not ours
         self.inbox.take_dropped()
         self.inbox.superseded = 0
         self.resent_frames = self.duplicates = 0
