@@ -119,8 +119,8 @@ class Agent:
                 self.published_msgs += 1
                 self.published_bytes += len(payload)
             else:
-                _, k, v, w, pose, xi = out
-                self.cmd_pub.put(wire.encode_cmd(self.run, k, self.id, v, w, pose, xi, ts))
+                _, k, v, omega, pose, xi = out
+                self.cmd_pub.put(wire.encode_cmd(self.run, k, self.id, v, omega, pose, xi, ts))
 
     def on_pose(self, payload):
         if self.brain is None:

@@ -1,13 +1,24 @@
-"""One robot's guidance and controller for one run, free of any I/O.
+"""The robots' guidance and controller for one run, free of any I/O.
 
-The agent process feeds it camera poses and neighbour errors; it answers with
-what to publish. It runs exactly the core functions the reference simulation
-runs, on a single row, so lockstep results equal ``formation reference``.
+:class:`RobotBrain` runs the compensator and the coupled law for a set of robot
+rows, vectorised (Robotarium-style arrays): an agent process drives a 1-row
+brain, ``formation reference`` one brain over all m rows. Per frame k
+(docs/design.md, "The discrete loop")::
 
-Lockstep (DESIGN section 3): at frame k the error ``xi_i(k)`` is published at
-once, and the command waits until the wanted message of every neighbour (see
-:mod:`formation.exchange`) is in. Realtime: the command is computed at once
-from the newest neighbour errors held.
+    sense(k, z, valid)   the pose used (the camera's, or dead reckoning on a dropout), xi(k)
+    ...                  neighbour errors taken into brain.neighbours (formation.exchange)
+    act()                coupling, w, (v, omega) and zeta(k+1)
+
+Each core function is called here, once. How neighbour errors reach
+``brain.neighbours`` is the one difference between the two uses, and lives in
+:mod:`formation.exchange`: in memory for the reference
+(:class:`~formation.exchange.InProcessDelivery`), from the wire for an agent
+(:class:`~formation.exchange.WireDelivery`, driven by :meth:`RobotBrain.on_pose`
+and :meth:`RobotBrain.on_error`).
+
+Agent, lockstep: at frame k the error ``xi_i(k)`` is published at once, and
+the command waits until the wanted message of every neighbour is in.
+Realtime: the command is computed at once from the newest neighbour errors held.
 """
 from __future__ import annotations
 
@@ -16,36 +27,66 @@ import numpy as np
 from formation import controller, exchange, unicycle
 from formation.scenario import Scenario
 
-HORIZON = 64          # neighbour frames further ahead than this are rejected as "future"
-
 
 class RobotBrain:
-    def __init__(self, sc: Scenario, robot: int, realtime: bool):
+    """Guidance and controller of the robots ``robots`` (a ``range`` of 0-based ids, or one id)."""
+
+    def __init__(self, sc: Scenario, robots: range | int, realtime: bool = False):
+        if isinstance(robots, int):          # one robot (an agent process)
+            robots = range(robots, robots + 1)
         self.sc = sc
-        self.i = robot                       # 0-based
+        self.robots = robots
+        self.rows = slice(robots.start, robots.stop)
         self.realtime = realtime
-        self.nbrs = sc.in_neighbours(robot)  # increasing ids, as the reference sums them
-        c = sc.comm
-        self.share, self.delay, self.loss = c["share_every"], c["delay_frames"], c["loss"]
-        self.wmax, self.axle = sc.limits
-        self.zeta = controller.initial_zeta(sc.reference.at_robot(0.0, robot)[1])
-        self.est = None
-        self.last_cmd = (np.zeros(1), np.zeros(1))
+        self.wheel_speed_max, self.axle = sc.limits
+        self.zeta = controller.initial_zeta(sc.reference.at_rows(0.0, self.rows)[1])
+        self.est = None                      # pose estimate of the last frame (n, 3)
+        self.v = np.zeros(len(robots))       # last command (m/s, rad/s)
+        self.omega = np.zeros(len(robots))
+        self.pending = None                  # (k, z (n,3), xi (n,4), rdd (n,2)) sensed, not yet acted on
+        self.neighbours = exchange.NeighbourErrors(sc, robots)
+        # agent process only (one row): the neighbour messages from the wire, and frame bookkeeping
+        self.wire = exchange.WireDelivery(self.neighbours)
+        self.nbrs = [int(j) for j in self.neighbours.senders]   # increasing ids
         self.next_k = 0                      # lockstep: the frame expected next
         self.last_pose_k = -1
-        self.pending = None                  # (k, z (1,3), xi (1,4), rdd (1,2))
-        self.buf = {j: {} for j in self.nbrs}
-        self.used = {j: -1 for j in self.nbrs}
-        self.held = {j: None for j in self.nbrs}
-        self.link_msgs = {j: 0 for j in self.nbrs}
-        self.link_bytes = {j: 0 for j in self.nbrs}
-        self.lost_msgs = 0
 
-    # ------------------------------------------------------------ inputs
+    # ------------------------------------------------------------ the frame step (any number of rows)
+    def sense(self, k, z, valid):
+        """Camera poses ``z`` ``(n, 3)`` of frame k, ``valid`` ``(n,)``: returns ``xi(k)`` ``(n, 4)``.
+
+        A robot missing from the frame is dead-reckoned from its previous estimate and its
+        previous command through the body model [choice].
+        """
+        sc = self.sc
+        if self.est is not None and not valid.all():
+            guess, _, _ = unicycle.step(self.est, self.v, self.omega, sc.dt, self.wheel_speed_max, self.axle)
+            z = np.where(valid[:, None], z, guess)
+        self.est = z
+        r, rd, rdd = sc.reference.at_rows(k * sc.dt, self.rows)
+        xi = controller.tracking_error(z, self.zeta, r, rd)
+        self.pending = (k, z, xi, rdd)
+        return xi
+
+    def act(self):
+        """The command of the sensed frame from the neighbour errors held:
+        ``(k, z used, xi, v, omega)``; advances zeta to frame k + 1."""
+        k, z, xi, rdd = self.pending
+        nb = self.neighbours
+        csum = controller.fleet_coupling(xi, nb.local, nb.senders, mask=nb.has, neighbour_xi=nb.held)
+        u = controller.coupled_input(xi, csum, rdd, self.sc.gains)
+        v, omega, zeta_next = controller.compensator(u, z[:, 2], self.zeta, self.sc.dt)
+        self.zeta = zeta_next
+        self.v, self.omega = v, omega
+        self.pending = None
+        self.next_k = k + 1
+        return k, z, xi, v, omega
+
+    # ------------------------------------------------------------ agent process (one row, from the wire)
     def on_pose(self, k, p, ok):
-        """Camera pose of frame k. Returns ``(outputs, reject_reason)``.
+        """Camera pose ``p`` (3 numbers) of frame k. Returns ``(outputs, reject_reason)``.
 
-        Outputs are tuples ``("error", k, xi4)`` and ``("cmd", k, v, w, pose3, xi4)``.
+        Outputs are tuples ``("error", k, xi4)`` and ``("cmd", k, v, omega, pose3, xi4)``.
         """
         if self.realtime:
             if k <= self.last_pose_k:
@@ -53,19 +94,12 @@ class RobotBrain:
         elif k != self.next_k or self.pending is not None:
             return [], "stale"
         self.last_pose_k = k
-        sc = self.sc
-        z = np.array([p], dtype=float)
-        if not ok and self.est is not None:
-            z, _, _ = unicycle.step(self.est, self.last_cmd[0], self.last_cmd[1], sc.dt, self.wmax, self.axle)
-        self.est = z
-        r, rd, rdd = sc.reference.at_robot(k * sc.dt, self.i)
-        xi = controller.tracking_error(z, self.zeta, r, rd)
+        xi = self.sense(k, np.array([p], dtype=float), np.array([ok]))
         out = []
-        if exchange.publishes(k, self.share):
+        if exchange.publishes(k, self.neighbours.share_every):
             out.append(("error", k, xi[0]))
-        self.pending = (k, z, xi, rdd)
         if self.realtime:
-            self._take_newest(k)
+            self.wire.take_newest(k)
         cmd = self._try_command()
         if cmd:
             out.append(cmd)
@@ -73,66 +107,36 @@ class RobotBrain:
 
     def on_error(self, j, k, xi, size):
         """Neighbour j's error of frame k (``size`` payload bytes). Returns ``(outputs, reject_reason)``."""
-        if j not in self.buf:
-            return [], "wrong robot"
-        if k <= self.used[j] or k in self.buf[j]:
-            return [], "stale"
-        if k > max(self.next_k, self.last_pose_k) + self.delay + self.share + HORIZON:
-            return [], "future"
-        buf = self.buf[j]
-        buf[k] = (np.asarray(xi, dtype=float), size)
-        self.link_msgs[j] += 1
-        self.link_bytes[j] += size
-        if self.realtime:
-            return [], None
+        why = self.wire.receive(j, k, xi, size, max(self.next_k, self.last_pose_k))
+        if why or self.realtime:
+            return [], why
         cmd = self._try_command()
         return ([cmd] if cmd else []), None
-
-    # ------------------------------------------------------------ logic
-    def _consume(self, j, s):
-        x, size = self.buf[j].pop(s)
-        self.used[j] = s
-        for old in [f for f in self.buf[j] if f < s]:
-            del self.buf[j][old]
-        if exchange.lost(self.sc.seed, self.i, j, s, self.loss):
-            self.lost_msgs += 1
-            self.link_msgs[j] -= 1
-            self.link_bytes[j] -= size
-        else:
-            self.held[j] = x
-
-    def _take_newest(self, k):
-        limit = k - self.delay
-        for j in self.nbrs:
-            ready = [f for f in self.buf[j] if f <= limit]
-            if ready:
-                self._consume(j, max(ready))
 
     def _try_command(self):
         if self.pending is None:
             return None
-        k, z, xi, rdd = self.pending
-        if not self.realtime:
-            s = exchange.wanted_frame(k, self.share, self.delay)
-            if s >= 0:
-                need = [j for j in self.nbrs if self.used[j] < s]
-                if any(s not in self.buf[j] for j in need):
-                    return None
-                for j in need:
-                    self._consume(j, s)
-        rows = [self.held[j] for j in self.nbrs if self.held[j] is not None]
-        csum = controller.coupling_sum(xi[0], rows)[None, :]
-        u = controller.coupled_input(xi, csum, rdd, self.sc.gains)
-        v, w, zeta_next = controller.compensator(u, z[:, 2], self.zeta, self.sc.dt)
-        self.zeta = zeta_next
-        self.last_cmd = (v, w)
-        self.pending = None
-        self.next_k = k + 1
-        return ("cmd", k, float(v[0]), float(w[0]), z[0], xi[0])
+        if not self.realtime and not self.wire.take_wanted(self.pending[0]):
+            return None
+        k, z, xi, v, omega = self.act()
+        return ("cmd", k, float(v[0]), float(omega[0]), z[0], xi[0])
 
     def waiting_for(self):
         """Neighbours (0-based) whose message the pending lockstep frame still waits for."""
         if self.pending is None or self.realtime:
             return []
-        s = exchange.wanted_frame(self.pending[0], self.share, self.delay)
-        return [j for j in self.nbrs if s >= 0 and self.used[j] < s and s not in self.buf[j]]
+        return [self.nbrs[e] for e in self.wire.missing(self.pending[0])]
+
+    @property
+    def link_msgs(self) -> dict:
+        """Error messages delivered from each neighbour j (0-based)."""
+        return dict(zip(self.nbrs, self.wire.link_msgs))
+
+    @property
+    def link_bytes(self) -> dict:
+        """Payload bytes delivered from each neighbour j (0-based)."""
+        return dict(zip(self.nbrs, self.wire.link_bytes))
+
+    @property
+    def lost_msgs(self) -> int:
+        return self.wire.lost_msgs

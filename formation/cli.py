@@ -38,11 +38,11 @@ def cmd_reference(args):
     sc = scenario.build(cfg)
     results.prepare_out(args.out)
     t0 = time.perf_counter()
-    rec = simulation.simulate(sc, progress=_progress("reference"))
+    recorder = simulation.run(sc, progress=_progress("reference"))
     sim_s = time.perf_counter() - t0
-    summary = results.summarize(rec, sc, mode="reference", wall_time_s=sim_s,
-                                frames_per_s=sc.frames / sim_s if sim_s > 0 else None)
-    results.write_all(args.out, rec, summary, figures=not args.no_figures)
+    summary = recorder.summary(mode="reference", wall_time_s=sim_s,
+                               frames_per_s=sc.frames / sim_s if sim_s > 0 else None)
+    results.write_all(args.out, recorder.rec, summary, figures=not args.no_figures)
     print_indicators(summary)
     print(f"simulated {sc.frames} frames x {sc.m} robots in {sim_s:.3f} s; wrote {args.out}/summary.json")
     return 0

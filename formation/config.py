@@ -1,4 +1,4 @@
-"""The run configuration (DESIGN section 6): load, validate, resolve defaults.
+"""The run configuration (docs/design.md, "Configuration"): load, validate, resolve defaults.
 
 ``load(path)`` returns the resolved configuration as a plain dict (every key
 present, JSON- and msgpack-serialisable), which is what travels to the other
@@ -76,6 +76,14 @@ MAX_ROBOTS = 100_000
 MAX_FRAME_ROBOTS = 50_000_000
 
 
+def check_keys(where, given, known, what="key"):
+    """ConfigError naming the first key of ``given`` not in ``known``: ``<where>.<key>: unknown key
+    (known: ...)``; ``where`` empty for top-level names."""
+    for key in given:
+        if key not in known:
+            raise ConfigError(f"{where + '.' if where else ''}{key}: unknown {what} (known: {', '.join(known)})")
+
+
 def _is_number(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
@@ -103,7 +111,8 @@ def _integer(where, x, minimum):
     return x
 
 
-def _value(where, kind, x):
+def value(where, kind, x):
+    """One value of a schema ``kind`` (see :data:`SCHEMA`), validated; ConfigError naming ``where``."""
     if kind in ("float+", "float0", "prob"):
         return _number(where, x, kind)
     if kind == "int+":
@@ -157,14 +166,12 @@ def _table(name, raw):
     if not isinstance(raw, dict):
         raise ConfigError(f"{name}: expected a table, got {raw!r}")
     out = {}
-    for key in raw:
-        if key not in SCHEMA[name]:
-            raise ConfigError(f"{name}.{key}: unknown key (known: {', '.join(SCHEMA[name])})")
+    check_keys(name, raw, SCHEMA[name])
     for key, (kind, default) in SCHEMA[name].items():
         if key in raw:
-            out[key] = _value(f"{name}.{key}", kind, raw[key])
+            out[key] = value(f"{name}.{key}", kind, raw[key])
         else:
-            out[key] = _value(f"{name}.{key}", kind, default) if default is not None else None
+            out[key] = value(f"{name}.{key}", kind, default) if default is not None else None
     return out
 
 
@@ -188,7 +195,8 @@ def _topology(t, m):
     return t
 
 
-def _initial(raw, m):
+def initial(raw, m):
+    """The ``[[initial]]`` list for m robots, validated: ``[{"robot", "offset"}]``."""
     if not isinstance(raw, list):
         raise ConfigError(f"initial: expected an array of tables [[initial]], got {raw!r}")
     out, seen = [], set()
@@ -196,9 +204,7 @@ def _initial(raw, m):
         where = f"initial[{n}]"
         if not isinstance(item, dict):
             raise ConfigError(f"{where}: expected a table, got {item!r}")
-        for key in item:
-            if key not in ("robot", "offset"):
-                raise ConfigError(f"{where}.{key}: unknown key (known: robot, offset)")
+        check_keys(where, item, ("robot", "offset"))
         if "robot" not in item or "offset" not in item:
             raise ConfigError(f"{where}: needs both robot and offset")
         robot = _robot(f"{where}.robot", item["robot"], m)
@@ -209,7 +215,9 @@ def _initial(raw, m):
     return out
 
 
-def _perturbations(raw, m):
+def perturbations(raw, m):
+    """The ``[[perturbation]]`` list for m robots, validated and sorted by t:
+    ``[{"t", "robot", "offset", "pose"}]`` (one of offset/pose None)."""
     if not isinstance(raw, list):
         raise ConfigError(f"perturbation: expected an array of tables [[perturbation]], got {raw!r}")
     out = []
@@ -217,13 +225,11 @@ def _perturbations(raw, m):
         where = f"perturbation[{n}]"
         if not isinstance(item, dict):
             raise ConfigError(f"{where}: expected a table, got {item!r}")
-        for key in item:
-            if key not in ("t", "robot", "offset", "pose"):
-                raise ConfigError(f"{where}.{key}: unknown key (known: t, robot, offset, pose)")
+        check_keys(where, item, ("t", "robot", "offset", "pose"))
         for key in ("t", "robot"):
             if key not in item:
                 raise ConfigError(f"{where}: needs {key}")
-        has = [k for k in ("offset", "pose") if k in item]
+        has = [k for k in ("offset", "pose") if item.get(k) is not None]   # None: absent (resolved form)
         if len(has) != 1:
             raise ConfigError(f"{where}: give exactly one of offset or pose")
         entry = {"t": _number(f"{where}.t", item["t"], "float0"),
@@ -239,9 +245,7 @@ def resolve(raw: dict, extra_tables=()) -> dict:
     """Validate a parsed TOML document and fill every default. Raises ConfigError."""
     if not isinstance(raw, dict):
         raise ConfigError("configuration: expected a table")
-    for key in raw:
-        if key not in TABLES and key not in extra_tables:
-            raise ConfigError(f"{key}: unknown table (known: {', '.join(sorted(TABLES))})")
+    check_keys("", [k for k in raw if k not in extra_tables], sorted(TABLES), what="table")
     cfg = {name: _table(name, raw.get(name, {})) for name in SCHEMA}
     m = cfg["trajectory"]["robots"]
     if m > MAX_ROBOTS:
@@ -249,8 +253,8 @@ def resolve(raw: dict, extra_tables=()) -> dict:
     if cfg["trajectory"]["kind"] == "figure-eight" and min(cfg["trajectory"]["length_x"], cfg["trajectory"]["length_y"]) <= 0:
         raise ConfigError("trajectory.length_x: a figure-eight needs length_x > 0 and length_y > 0")
     cfg["topology"] = _topology(cfg["topology"], m)
-    cfg["initial"] = _initial(raw.get("initial", []), m)
-    cfg["perturbation"] = _perturbations(raw.get("perturbation", []), m)
+    cfg["initial"] = initial(raw.get("initial", []), m)
+    cfg["perturbation"] = perturbations(raw.get("perturbation", []), m)
     dt = 1.0 / cfg["arena"]["camera_rate"]
     ratio = cfg["experiment"]["duration"] / dt
     if not math.isfinite(ratio):          # e.g. duration = 1e308: round() would raise OverflowError

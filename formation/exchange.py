@@ -12,11 +12,32 @@ seeded, so lockstep stays deterministic. With ``share_every = n``,
 * robot i then uses the newest message it holds; a neighbour it holds nothing
   from yet contributes no coupling term [choice].
 
-The defaults ``n = 1, d = 0, p = 0`` are the exact loop of DESIGN section 3.
+The defaults ``n = 1, d = 0, p = 0`` are the exact loop (docs/design.md, "The
+discrete loop").
+
+What a robot holds of its neighbours is one :class:`NeighbourErrors` table per
+robot brain. How messages reach it is the one place where the reference and
+the distributed runtime differ:
+
+* :class:`InProcessDelivery` (``formation reference``): every robot's xi(k) is
+  handed over in memory, and the wanted message of every edge is taken at once;
+* :class:`WireDelivery` (an agent process): messages arrive one by one from
+  the wire, are buffered per neighbour, and are taken when wanted (lockstep:
+  once all are in; realtime: the newest one due).
+
+Both apply the same rules (:func:`publishes`, :func:`wanted_frame`,
+:func:`lost`) through :meth:`NeighbourErrors.take`.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from . import wire
+
+#: a run id of the length the runtime uses, so the reference counts the same payload bytes.
+RUN_ID_TEMPLATE = "00000000"
+#: neighbour frames further ahead than this are rejected as "future".
+HORIZON = 64
 
 _M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -55,3 +76,147 @@ def lost(seed, receiver, sender, frame, loss):
         h = _splitmix64(h ^ np.asarray(frame, dtype=np.uint64))
     u = (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
     return u < loss
+
+
+class NeighbourErrors:
+    """The neighbour errors held by a set of robots, one row per in-edge (vectorised over edges).
+
+    ``receivers``/``senders`` (0-based robot ids) are the in-edges of the robots ``robots``
+    (a ``range``), sorted by receiver then sender as in :class:`formation.scenario.Scenario`;
+    ``local`` is each edge's receiver as a row of that set. ``held`` ``(E, 4)`` is the newest
+    xi_j taken on each edge, ``has`` ``(E,)`` whether there is one yet, ``used`` ``(E,)`` the
+    frame it was published at (-1: none).
+    """
+
+    def __init__(self, sc, robots: range):
+        lo, hi = np.searchsorted(sc.receivers, [robots.start, robots.stop])
+        self.receivers = sc.receivers[lo:hi]
+        self.senders = sc.senders[lo:hi]
+        self.local = self.receivers - robots.start
+        c = sc.comm
+        self.share_every, self.delay_frames, self.loss = c["share_every"], c["delay_frames"], c["loss"]
+        self.seed = sc.seed
+        n = len(self.receivers)
+        self.held = np.zeros((n, 4))
+        self.has = np.zeros(n, bool)
+        self.used = np.full(n, -1, np.int64)
+
+    def take(self, edges, s, xi):
+        """Take the messages of frame s on ``edges`` (indices) with values ``xi`` ``(len(edges), 4)``.
+
+        Each is lost or kept by :func:`lost`; returns the ``(len(edges),)`` mask of those kept.
+        """
+        arrive = ~lost(self.seed, self.receivers[edges], self.senders[edges], s, self.loss)
+        kept = edges[arrive]
+        self.held[kept] = xi[arrive]
+        self.has[kept] = True
+        self.used[edges] = s
+        return arrive
+
+
+class InProcessDelivery:
+    """The exchange inside one process (the reference): every robot's xi(k) is in memory.
+
+    Counts what the distributed runtime counts: messages and payload bytes published, and
+    per edge the messages and bytes that arrived (not lost).
+    """
+
+    def __init__(self, table: NeighbourErrors):
+        self.table = table
+        self.history = {}
+        self.last = -1
+        self.published_msgs = 0
+        self.published_bytes = 0
+        self.link_msgs = np.zeros(len(table.receivers), np.int64)
+        self.link_bytes = np.zeros(len(table.receivers), np.int64)
+        self._all = np.arange(len(table.receivers))
+
+    def deliver(self, k, xi):
+        """Publish every robot's ``xi`` ``(m, 4)`` of frame k (when due), take what is wanted at k."""
+        t = self.table
+        if publishes(k, t.share_every):
+            self.history[k] = xi
+            self.published_msgs += len(xi)
+            self.published_bytes += len(xi) * wire.error_size(RUN_ID_TEMPLATE, k)
+        s = wanted_frame(k, t.share_every, t.delay_frames)
+        if s >= 0 and s != self.last:
+            self.last = s
+            arrive = t.take(self._all, s, self.history[s][t.senders])
+            self.link_msgs += arrive
+            self.link_bytes += arrive * wire.error_size(RUN_ID_TEMPLATE, s)
+            for old in [f for f in self.history if f < s]:
+                del self.history[old]
+
+
+class WireDelivery:
+    """The exchange of one agent process: neighbour messages arrive one at a time.
+
+    :meth:`receive` buffers a message (or says why it is refused); :meth:`take_wanted`
+    (lockstep) takes the wanted frame's message from every edge once all are in;
+    :meth:`take_newest` (realtime) takes the newest message due on each edge. Counters per
+    edge: messages and payload bytes that arrived, less those then lost.
+    """
+
+    def __init__(self, table: NeighbourErrors):
+        self.table = table
+        self.edge_of = {int(j): e for e, j in enumerate(table.senders)}
+        self.buf = [{} for _ in table.senders]
+        self.link_msgs = [0] * len(table.senders)
+        self.link_bytes = [0] * len(table.senders)
+        self.lost_msgs = 0
+
+    def receive(self, j, k, xi, size, newest_k):
+        """Buffer neighbour j's xi of frame k (``size`` payload bytes); returns a reject reason or None.
+
+        ``newest_k`` is the newest frame the robot itself is at (for the "future" check).
+        """
+        e = self.edge_of.get(j)
+        if e is None:
+            return "wrong robot"
+        t = self.table
+        if k <= t.used[e] or k in self.buf[e]:
+            return "stale"
+        if k > newest_k + t.delay_frames + t.share_every + HORIZON:
+            return "future"
+        self.buf[e][k] = (np.asarray(xi, dtype=float), size)
+        self.link_msgs[e] += 1
+        self.link_bytes[e] += size
+        return None
+
+    def _take(self, e, s):
+        x, size = self.buf[e].pop(s)
+        for old in [f for f in self.buf[e] if f < s]:
+            del self.buf[e][old]
+        if not self.table.take(np.array([e]), s, x[None, :])[0]:
+            self.lost_msgs += 1
+            self.link_msgs[e] -= 1
+            self.link_bytes[e] -= size
+
+    def missing(self, k):
+        """Edges whose wanted message for frame k has not arrived yet (lockstep)."""
+        t = self.table
+        s = wanted_frame(k, t.share_every, t.delay_frames)
+        if s < 0:
+            return []
+        return [e for e in range(len(self.buf)) if t.used[e] < s and s not in self.buf[e]]
+
+    def take_wanted(self, k):
+        """Lockstep: take frame k's wanted message on every edge if all are in; returns whether ready."""
+        t = self.table
+        s = wanted_frame(k, t.share_every, t.delay_frames)
+        if s < 0:
+            return True
+        need = [e for e in range(len(self.buf)) if t.used[e] < s]
+        if any(s not in self.buf[e] for e in need):
+            return False
+        for e in need:
+            self._take(e, s)
+        return True
+
+    def take_newest(self, k):
+        """Realtime: on every edge take the newest buffered message published at or before k - d."""
+        limit = k - self.table.delay_frames
+        for e, buf in enumerate(self.buf):
+            ready = [f for f in buf if f <= limit]
+            if ready:
+                self._take(e, max(ready))

@@ -6,17 +6,32 @@ Over the l frames of a run::
     P_form = sum_{i<j} sqrt( (1/l) sum_k delta_ij(k)^2 ),
              delta_ij = |r_i - r_j| - |z_i - z_j|                          (m)
     P_total = mu_ind P_ind + mu_form P_form
+
+A run that lost frames (a robot gone in realtime) is measured over the frames
+present: each robot's term of P_ind over its own frames, P_form over the frames
+in which every robot is present (docs/design.md, "Indicators").
 """
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 
 
-def p_ind(xi):
-    """``(P_ind, per_robot)`` from ``xi`` ``(l, m, 4)``; per_robot is ``(m,)``."""
+def p_ind(xi, present=None):
+    """``(P_ind, per_robot)`` from ``xi`` ``(l, m, 4)``; per_robot is ``(m,)``.
+
+    ``present`` ``(l, m)`` bool marks the entries recorded (the others are NaN); None means all.
+    A robot with no frame at all has a NaN term, left out of the sum.
+    """
     xi = np.asarray(xi, dtype=float)
-    per_robot = np.sqrt(np.mean(np.sum(xi * xi, axis=2), axis=0))
-    return float(per_robot.sum()), per_robot
+    if present is None or present.all():
+        per_robot = np.sqrt(np.mean(np.sum(xi * xi, axis=2), axis=0))
+        return float(per_robot.sum()), per_robot
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # robots with no frame at all
+        per_robot = np.sqrt(np.nanmean(np.sum(xi ** 2, axis=2), axis=0))
+    return float(np.nansum(per_robot)), per_robot
 
 
 def pair_distances(pos):
@@ -44,8 +59,11 @@ def _rigid_distances(ref_pos):
     return pair_distances(ref_pos[:1])[0]
 
 
-def p_form(ref_pos, meas_pos, chunk_elements=1 << 16):
+def p_form(ref_pos, meas_pos, present=None, chunk_elements=1 << 16):
     """``(P_form, per_pair)`` from references and measured positions, each ``(l, m, 2)``.
+
+    ``present`` ``(l, m)`` bool as for :func:`p_ind`: only the frames in which every robot is
+    present count; with none, every term is NaN and P_form is 0.
 
     ``per_pair`` is ``(P,)``, ``P = m(m-1)/2``, pairs in ``np.triu_indices`` order. The work is
     ``O(l m^2)``; it is done row by row of the pair triangle (robot i against robots j > i) over
@@ -55,6 +73,13 @@ def p_form(ref_pos, meas_pos, chunk_elements=1 << 16):
     """
     ref_pos = np.asarray(ref_pos, dtype=float)
     meas_pos = np.asarray(meas_pos, dtype=float)
+    if present is not None and not present.all():
+        frames = present.all(axis=1)
+        if not frames.any():
+            m = ref_pos.shape[1]
+            return 0.0, np.full(m * (m - 1) // 2, np.nan)
+        pform, per_pair = p_form(ref_pos[frames], meas_pos[frames], chunk_elements=chunk_elements)
+        return float(np.nansum(per_pair)), per_pair
     l, m = ref_pos.shape[:2]
     pairs = m * (m - 1) // 2
     acc = np.zeros(pairs)

@@ -1,9 +1,9 @@
-"""Run outputs (DESIGN section 7): summary.json, the per-frame record and figures.
+"""Run outputs (docs/design.md, "Outputs"): summary.json, the per-frame record and figures.
 
 ``OUT/summary.json``: ``P_ind``, ``P_form``, ``P_total``, ``frames``, ``per_robot``
 (each robot's RMS term of P_ind), ``per_pair`` (each pair's term of P_form),
 ``bandwidth``, ``latency_ms``, ``rejected_messages``, ``config`` and more.
-``OUT/record.npz``: the arrays of :class:`formation.simulation.Record`.
+``OUT/record.npz``: the arrays of :class:`formation.record.Record`.
 ``OUT/frames.csv``: the same, one row per frame and robot (small runs only).
 ``OUT/paths.png``, ``OUT/errors.png``: paths against references, errors over time.
 """
@@ -16,8 +16,8 @@ import os
 import numpy as np
 
 from . import indicators, topology
+from .record import Record
 from .scenario import Scenario, topology_label
-from .simulation import Record
 
 CSV_MAX_ROWS = 200_000
 PLOT_MAX_ROBOTS = 64
@@ -48,20 +48,30 @@ def per_pair_terms(m, per_pair) -> dict | None:
     return {f"{i + 1}-{j + 1}": float(x) for (i, j), x in zip(zip(*np.triu_indices(m, 1)), per_pair)}
 
 
-def summarize(rec: Record, sc: Scenario, **extra) -> dict:
-    """The summary dict of a recorded run; ``extra`` keys are added as given."""
+def summarize(rec: Record, sc: Scenario, present=None, **extra) -> dict:
+    """The summary dict of a recorded run, for ``formation reference`` and the supervisor alike.
+
+    ``present`` ``(l, m)`` bool marks the robot-frames recorded (None: all, as in the reference);
+    the indicators are then computed over the frames present (:mod:`formation.indicators`) and
+    ``missing_frames`` counts the others per robot. The bandwidth comes from the record's
+    counters. ``extra`` keys are added as given (and win).
+    """
     e = sc.cfg["experiment"]
-    pind, per_robot = indicators.p_ind(rec.xi)
-    pform, per_pair = indicators.p_form(rec.ref, rec.pose_meas[:, :, :2])
+    pind, per_robot = indicators.p_ind(rec.xi, present)
+    pform, per_pair = indicators.p_form(rec.ref, rec.pose_meas[:, :, :2], present)
+    missing = {} if present is None else {str(i + 1): int((~present[:, i]).sum()) for i in range(sc.m)
+                                          if not present[:, i].all()}
     out = {
         "P_ind": pind,
         "P_form": pform,
         "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
+        "per_robot": [float(x) for x in per_robot],
+        "per_pair": per_pair_terms(sc.m, per_pair),
+        "missing_frames": missing,
+        "complete": not missing,
         "frames": int(rec.t.shape[0]),
         "robots": sc.m,
         "frame_period": sc.dt,
-        "per_robot": [float(x) for x in per_robot],
-        "per_pair": per_pair_terms(sc.m, per_pair),
         "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
         "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes),
         "latency_ms": None,

@@ -69,6 +69,17 @@ class Perturbation:
         return out
 
 
+def perturbations(entries, dt) -> list[Perturbation]:
+    """Perturbation objects, in frame order, from validated ``[[perturbation]]`` entries
+    (:func:`formation.config.perturbations`) at frame period dt (s)."""
+    out = [Perturbation(first_frame_at_or_after(p["t"], dt), p["robot"] - 1,
+                        None if p["offset"] is None else np.asarray(p["offset"], dtype=float),
+                        None if p["pose"] is None else np.asarray(p["pose"], dtype=float))
+           for p in entries]
+    out.sort(key=lambda p: p.frame)
+    return out
+
+
 @dataclass
 class Scenario:
     cfg: dict
@@ -111,10 +122,7 @@ def build(cfg) -> Scenario:
     for item in cfg["initial"]:
         pose0[item["robot"] - 1] += np.asarray(item["offset"], dtype=float)
     pose0[:, 2] = wrap_angle(pose0[:, 2])
-    perts = [Perturbation(first_frame_at_or_after(p["t"], dt), p["robot"] - 1,
-                          None if p["offset"] is None else np.asarray(p["offset"], dtype=float),
-                          None if p["pose"] is None else np.asarray(p["pose"], dtype=float))
-             for p in cfg["perturbation"]]
+    perts = perturbations(cfg["perturbation"], dt)
     latency_frames = int(round(cfg["arena"]["latency"] / dt))
     return Scenario(cfg=cfg, m=m, dt=dt, frames=frame_count(cfg), reference=ref, A=A,
                     receivers=recv.astype(np.intp), senders=send.astype(np.intp),

@@ -266,14 +266,14 @@ def run_reference(spec: RunSpec, progress=None):
     The summary is :func:`formation.results.summarize`'s, as ``formation reference`` writes it.
     ``progress(k, l)`` is passed on to :func:`formation.simulation.simulate`.
     """
-    from . import results, scenario, simulation
+    from . import scenario, simulation
     sc = scenario.build(spec.cfg)
     t0 = time.perf_counter()
-    rec = simulation.simulate(sc, progress=progress)
+    recorder = simulation.run(sc, progress=progress)
     wall = time.perf_counter() - t0
-    summary = results.summarize(rec, sc, mode="reference", wall_time_s=wall,
-                                frames_per_s=sc.frames / wall if wall > 0 else None)
-    return summary, rec
+    summary = recorder.summary(mode="reference", wall_time_s=wall,
+                               frames_per_s=sc.frames / wall if wall > 0 else None)
+    return summary, recorder.rec
 
 
 _stability_cache: dict = {}

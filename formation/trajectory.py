@@ -141,11 +141,13 @@ class Reference:
         rdd = np.broadcast_to(cdd, r.shape)
         return r, rd, rdd
 
-    def at_robot(self, t: float, i: int):
-        """``(r, r', r'')`` of robot i alone (0-based), each ``(1, 2)``: what one agent needs per frame,
-        without building the whole fleet's ``(m, 2)`` arrays (the same floats as a row of :meth:`at`)."""
+    def at_rows(self, t: float, rows: slice):
+        """``(r, r', r'')`` of the robots ``rows`` (a slice of 0-based ids), each ``(n, 2)``: what a
+        robot brain needs per frame, without building the rest of the fleet (the same floats as
+        those rows of :meth:`at`)."""
         c, cd, cdd = self.path.at(t)
-        return self.offsets[i:i + 1] + c, cd[None, :], cdd[None, :]
+        r = self.offsets[rows] + c
+        return r, np.broadcast_to(cd, r.shape), np.broadcast_to(cdd, r.shape)
 
     def pose0(self) -> np.ndarray:
         """Reference poses ``(m, 3)`` at t = 0, heading along r'(0)."""

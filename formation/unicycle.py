@@ -88,5 +88,5 @@ def step(pose, v, omega, dt, wheel_speed_max=WHEEL_SPEED_MAX, axle_length=AXLE_L
 
     Returns ``(new_pose, v_effective, omega_effective)``.
     """
-    v_eff, w_eff = wheel_limits(v, omega, wheel_speed_max, axle_length)
-    return integrate(pose, v_eff, w_eff, dt), v_eff, w_eff
+    v_eff, omega_eff = wheel_limits(v, omega, wheel_speed_max, axle_length)
+    return integrate(pose, v_eff, omega_eff, dt), v_eff, omega_eff

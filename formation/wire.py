@@ -97,9 +97,10 @@ def encode_error(run, k, i, xi, ts):
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
-def encode_cmd(run, k, i, v, w, pose, xi, ts):
-    """Command of frame k, with the pose the agent used and its own xi(k) for the record."""
-    return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(w),
+def encode_cmd(run, k, i, v, omega, pose, xi, ts):
+    """Command ``(v, omega)`` (m/s, rad/s) of frame k, with the pose the agent used and its own
+    xi(k) for the record. The turn rate travels under the short key ``w``."""
+    return _packer.pack({"r": run, "k": k, "i": i, "v": float(v), "w": float(omega),
                          "p": [float(pose[0]), float(pose[1]), float(pose[2])],
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 

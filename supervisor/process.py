@@ -17,7 +17,7 @@ import sys
 import time
 import uuid
 
-from formation import node, results, scenario, topology, wire
+from formation import node, results, scenario, wire
 
 from .recorder import Recorder, percentiles
 
@@ -109,11 +109,11 @@ class Supervisor:
                 self.reject(why)
         elif tag == "cmd":
             try:
-                i, k, v, w, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
+                i, k, v, omega, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
             except wire.Reject as r:
                 self.reject(str(r))
                 return tag
-            why = self.recorder.on_cmd(i, k, v, w, p, x)
+            why = self.recorder.on_cmd(i, k, v, omega, p, x)
             if why:
                 self.reject(why)
         return tag
@@ -283,33 +283,25 @@ class Supervisor:
                      for w in needed if "ready" in self.replies.get(w, {})]
         processes.append(node.identity("supervisor", 0))
         lat_err = [x for s in agent_stats.values() for x in s.get("lat_err_ms", [])]
-        ind = self.recorder.indicators()
-        out = dict(ind)
-        out.update({
-            "frames": sc.frames,
-            "robots": sc.m,
-            "frame_period": sc.dt,
-            "mode": sc.cfg["experiment"]["mode"],
-            "run_id": self.run,
-            "error": error,
-            "topology": {"label": scenario.topology_label(sc.cfg), "edges": topology.edges(sc.A)},
-            "bandwidth": self.recorder.bandwidth(agent_stats),
-            "latency_ms": {"pose_to_command": percentiles(done.get("lat_cmd_ms")),
-                           "error_delivery": percentiles(lat_err)},
-            "rejected_messages": int(sum(rejected.values())),
-            "rejected_by_reason": rejected,
-            "rejected_by_process": by_who,
-            "lost_messages": int(sum(s.get("lost", 0) for s in agent_stats.values())),
-            "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
-                                                  "perturbations_applied", "loop_wall_s") if k in done},
-            "events": self.events,
-            "processes": processes,
-            "wall_time_s": wall,
-            "total_time_s": total,
-            "frames_per_s": sc.frames / wall if wall and not error else None,
-            "config": sc.cfg,
-        })
-        return out
+        self.recorder.count_agents(agent_stats)
+        return self.recorder.summary(
+            mode=sc.cfg["experiment"]["mode"],
+            run_id=self.run,
+            error=error,
+            latency_ms={"pose_to_command": percentiles(done.get("lat_cmd_ms")),
+                        "error_delivery": percentiles(lat_err)},
+            rejected_messages=int(sum(rejected.values())),
+            rejected_by_reason=rejected,
+            rejected_by_process=by_who,
+            lost_messages=int(sum(s.get("lost", 0) for s in agent_stats.values())),
+            tracker={k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
+                                               "perturbations_applied", "loop_wall_s") if k in done},
+            events=self.events,
+            processes=processes,
+            wall_time_s=wall,
+            total_time_s=total,
+            frames_per_s=sc.frames / wall if wall and not error else None,
+        )
 
 
 def main(args):

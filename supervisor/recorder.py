@@ -4,17 +4,16 @@ Truth messages fill the true poses; each agent's command message fills its
 command, the pose it used and its published xi_i(k). References come from the
 scenario. Missing entries (a lost robot in realtime) stay NaN and are left out
 of the indicators, which are then computed over the frames present and marked
-incomplete.
+incomplete. ``formation reference`` records through the same object, all robots
+at once.
 """
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
-from formation import indicators, results
+from formation import results
+from formation.record import Record
 from formation.scenario import Scenario
-from formation.simulation import Record
 
 
 def percentiles(samples) -> dict | None:
@@ -38,6 +37,7 @@ class Recorder:
         self.have_cmd = np.zeros((l, m), bool)
 
     def on_truth(self, k, q, z, ok):
+        """True poses ``q`` (``(m, 3)`` or 3m numbers) and camera validity ``ok`` of frame k."""
         if k >= self.sc.frames or self.have_truth[k]:
             return "stale"
         m = self.sc.m
@@ -46,12 +46,15 @@ class Recorder:
         self.have_truth[k] = True
         return None
 
-    def on_cmd(self, i, k, v, w, p, x):
-        if k >= self.sc.frames or self.have_cmd[k, i]:
+    def on_cmd(self, i, k, v, omega, p, x):
+        """Command ``(v, omega)`` of frame k, with the pose used and xi(k), of robot i (0-based) or,
+        with arrays, of the robots ``i`` (a slice)."""
+        if k >= self.sc.frames or self.have_cmd[k, i].any():
             return "stale"
         r = self.rec
-        r.cmd[k, i] = (v, w)
-        r.zeta[k, i] = v
+        r.cmd[k, i, 0] = v
+        r.cmd[k, i, 1] = omega
+        r.zeta[k, i] = v                    # v = zeta (the compensator's state at frame k)
         r.pose_meas[k, i] = p
         r.xi[k, i] = x
         self.have_cmd[k, i] = True
@@ -60,40 +63,24 @@ class Recorder:
     def complete(self) -> bool:
         return bool(self.have_truth.all() and self.have_cmd.all())
 
-    def indicators(self) -> dict:
-        """P_ind, P_form, P_total over the frames present (all l frames when complete)."""
-        r, sc = self.rec, self.sc
-        e = sc.cfg["experiment"]
-        if self.have_cmd.all():
-            pind, per_robot = indicators.p_ind(r.xi)
-            pform, per_pair = indicators.p_form(r.ref, r.pose_meas[:, :, :2])
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)      # robots with no frame at all
-                per_robot = np.sqrt(np.nanmean(np.sum(r.xi ** 2, axis=2), axis=0))
-            rows = self.have_cmd.all(axis=1)
-            if rows.any():
-                _, per_pair = indicators.p_form(r.ref[rows], r.pose_meas[rows][:, :, :2])
-            else:
-                per_pair = np.full(sc.m * (sc.m - 1) // 2, np.nan)
-            pind, pform = float(np.nansum(per_robot)), float(np.nansum(per_pair))
-        return {"P_ind": pind, "P_form": pform,
-                "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
-                "per_robot": [float(x) for x in per_robot],
-                "per_pair": results.per_pair_terms(sc.m, per_pair),
-                "missing_frames": {str(i + 1): int((~self.have_cmd[:, i]).sum()) for i in range(sc.m)
-                                   if not self.have_cmd[:, i].all()},
-                "complete": self.complete()}
+    def count_exchange(self, published_msgs, published_bytes, link_msgs, link_bytes):
+        """The error exchange's counters: published in all, delivered per edge (``(E,)``)."""
+        r = self.rec
+        r.published_msgs, r.published_bytes = int(published_msgs), int(published_bytes)
+        r.link_msgs, r.link_bytes = np.asarray(link_msgs, np.int64), np.asarray(link_bytes, np.int64)
 
-    def bandwidth(self, agent_stats: dict) -> dict:
-        """From the agents' own counters: published by each, delivered per link at the receivers."""
+    def count_agents(self, agent_stats: dict):
+        """:meth:`count_exchange` from the agents' own counters (``{robot id: stats message}``)."""
         sc = self.sc
-        pub_msgs = sum(s.get("published_msgs", 0) for s in agent_stats.values())
-        pub_bytes = sum(s.get("published_bytes", 0) for s in agent_stats.values())
         per_link = {}
         for rid, s in agent_stats.items():
             for j, msgs, nbytes in s.get("links", []):
                 per_link[(rid - 1, j - 1)] = (msgs, nbytes)
-        msgs = [per_link.get((i, j), (0, 0))[0] for i, j in zip(sc.receivers, sc.senders)]
-        nbytes = [per_link.get((i, j), (0, 0))[1] for i, j in zip(sc.receivers, sc.senders)]
-        return results.bandwidth(sc, pub_msgs, pub_bytes, msgs, nbytes)
+        got = [per_link.get((i, j), (0, 0)) for i, j in zip(sc.receivers, sc.senders)]
+        self.count_exchange(sum(s.get("published_msgs", 0) for s in agent_stats.values()),
+                            sum(s.get("published_bytes", 0) for s in agent_stats.values()),
+                            [g[0] for g in got], [g[1] for g in got])
+
+    def summary(self, **extra) -> dict:
+        """:func:`formation.results.summarize` of what was recorded (``extra`` added as given)."""
+        return results.summarize(self.rec, self.sc, present=self.have_cmd, complete=self.complete(), **extra)

@@ -1,7 +1,8 @@
 """The lab, free of I/O: the robots' bodies and the camera.
 
-Lockstep: :meth:`Lab.frame` then :meth:`Lab.step` per frame, exactly DESIGN
-section 3 steps 1 and 5. Realtime: commands act from their arrival
+Lockstep: :meth:`Lab.frame` then :meth:`Lab.step` per frame, exactly steps 1
+and 5 of the discrete loop (docs/design.md); the tracker process and
+``formation reference`` both drive it. Realtime: commands act from their arrival
 (zero-order hold): :meth:`Lab.command` integrates the robot up to the arrival
 time with the old command, then switches; :meth:`Lab.advance` brings every
 robot to a frame time.
@@ -10,37 +11,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation import unicycle
+from formation import config, scenario, unicycle
 from formation.camera import Camera
-from formation.scenario import Perturbation, Scenario, first_frame_at_or_after
+from formation.scenario import Scenario
 
 #: realtime: a robot whose last command is older than this (s) is stopped.
 COMMAND_TIMEOUT = 0.5
 
 
 def perturbations_from(items, sc: Scenario):
-    """Perturbation objects from the config form ``{t, robot, offset|pose}`` (validated)."""
-    out = []
-    if not isinstance(items, list):
-        raise ValueError("perturbations must be a list")
-    for p in items:
-        robot, t = p["robot"], p["t"]
-        if type(robot) is not int or not 1 <= robot <= sc.m:
-            raise ValueError(f"perturbation robot {robot!r} does not exist")
-        if type(t) not in (int, float) or not np.isfinite(t) or t < 0:
-            raise ValueError(f"perturbation time {t!r} is not a finite time >= 0")
-        off, pose = p.get("offset"), p.get("pose")
-        if (off is None) == (pose is None):
-            raise ValueError("a perturbation gives exactly one of offset or pose")
-        vec = off if off is not None else pose
-        if (not isinstance(vec, list) or len(vec) != 3
-                or not all(type(x) in (int, float) and np.isfinite(x) for x in vec)):
-            raise ValueError(f"perturbation offset/pose {vec!r} is not three finite numbers")
-        out.append(Perturbation(first_frame_at_or_after(float(p["t"]), sc.dt), robot - 1,
-                                None if off is None else np.asarray(off, dtype=float),
-                                None if pose is None else np.asarray(pose, dtype=float)))
-    out.sort(key=lambda x: x.frame)
-    return out
+    """Perturbation objects from the config form ``{t, robot, offset|pose}``, validated as the
+    config's ``[[perturbation]]`` is (a ConfigError names the entry at fault)."""
+    return scenario.perturbations(config.perturbations(items, sc.m), sc.dt)
 
 
 class Lab:
@@ -53,8 +35,8 @@ class Lab:
         self.perturbations = list(sc.perturbations)
         self.applied = []
         # realtime state
-        self.v = np.zeros(sc.m)
-        self.w = np.zeros(sc.m)
+        self.v = np.zeros(sc.m)            # m/s
+        self.omega = np.zeros(sc.m)        # rad/s
         self.t_robot = np.zeros(sc.m)      # experiment time each robot is integrated to
         self.t_cmd = np.zeros(sc.m)        # experiment time of each robot's last command
         self.watchdog_stops = 0
@@ -69,26 +51,26 @@ class Lab:
         z, ok = self.cam.measure(k, self.q)
         return self.q.copy(), z, ok
 
-    def step(self, v, w):
-        """Lockstep: one frame of every body with commands ``v``, ``w`` ``(m,)``."""
-        self.q, _, _ = unicycle.step(self.q, v, w, self.sc.dt, self.wmax, self.axle)
+    def step(self, v, omega):
+        """Lockstep: one frame of every body with commands ``v`` (m/s), ``omega`` (rad/s), ``(m,)``."""
+        self.q, _, _ = unicycle.step(self.q, v, omega, self.sc.dt, self.wmax, self.axle)
 
     # ------------------------------------------------------------ realtime
     def _integrate(self, idx, t):
         dt = np.maximum(t - self.t_robot[idx], 0.0)      # per-robot interval, exact arcs
-        self.q[idx], _, _ = unicycle.step(self.q[idx], self.v[idx], self.w[idx], dt, self.wmax, self.axle)
+        self.q[idx], _, _ = unicycle.step(self.q[idx], self.v[idx], self.omega[idx], dt, self.wmax, self.axle)
         self.t_robot[idx] += dt
 
-    def command(self, i, v, w, t):
-        """Realtime: robot i's command arrives at experiment time t (s)."""
+    def command(self, i, v, omega, t):
+        """Realtime: robot i's command ``(v, omega)`` arrives at experiment time t (s)."""
         self._integrate(np.array([i]), t)
-        self.v[i], self.w[i], self.t_cmd[i] = v, w, t
+        self.v[i], self.omega[i], self.t_cmd[i] = v, omega, t
 
     def advance(self, t):
         """Realtime: integrate every robot up to t; stop robots whose command is stale."""
-        stale = (t - self.t_cmd > COMMAND_TIMEOUT) & ((self.v != 0) | (self.w != 0))
+        stale = (t - self.t_cmd > COMMAND_TIMEOUT) & ((self.v != 0) | (self.omega != 0))
         self._integrate(np.arange(self.sc.m), t)
         if np.any(stale):
             self.watchdog_stops += int(stale.sum())
             self.v[stale] = 0.0
-            self.w[stale] = 0.0
+            self.omega[stale] = 0.0

@@ -142,7 +142,7 @@ class Tracker:
         sc, lab = self.sc, self.lab
         m = sc.m
         lat = []
-        v, w = np.zeros(m), np.zeros(m)
+        v, omega = np.zeros(m), np.zeros(m)
         have = np.zeros(m, bool)
         get = self.inbox.get
         t_start = time.perf_counter()
@@ -166,16 +166,16 @@ class Tracker:
                 c = self.decode_cmd(ev[1], ev[2])
                 if c is None:
                     continue
-                i, kc, vi, wi = c
+                i, kc, v_i, omega_i = c
                 if kc != k or have[i]:
                     self.reject("stale")
                     continue
                 have[i] = True
-                v[i], w[i] = vi, wi
+                v[i], omega[i] = v_i, omega_i
                 n += 1
                 if len(lat) < SAMPLES_MAX:
                     lat.append(1000.0 * (time.perf_counter() - t_pub))
-            lab.step(v, w)
+            lab.step(v, omega)
         wall = time.perf_counter() - t_start
         return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "loop_wall_s": wall}
 
@@ -196,12 +196,12 @@ class Tracker:
             c = self.decode_cmd(ev[1], ev[2])
             if c is None:
                 return
-            i, kc, vi, wi = c
+            i, kc, v_i, omega_i = c
             if kc > last_k or kc <= applied_k[i]:
                 self.reject("stale")
                 return
             applied_k[i] = kc
-            lab.command(i, vi, wi, now - t0)
+            lab.command(i, v_i, omega_i, now - t0)
             if kc == last_k:
                 got[i] = True
             sent = t_pub.get(kc)
