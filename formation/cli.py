@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
-import time
 
 from .config import ConfigError
 
@@ -21,31 +21,37 @@ def _progress(prefix):
     return report
 
 
-def print_indicators(summary, file=sys.stdout):
-    print(f"{'P_ind':>10} {'P_form':>10} {'P_total':>10} {'frames':>7}", file=file)
-    print(f"{summary['P_ind']:10.6f} {summary['P_form']:10.6f} {summary['P_total']:10.6f} {summary['frames']:7d}",
-          file=file)
-    bw = summary.get("bandwidth")
-    if bw:
-        print(f"error exchange: {bw['error_msgs_per_s']:.1f} msg/s, {bw['error_payload_bytes_per_s']:.0f} B/s "
-              f"published, {bw['error_delivered_bytes_per_s']:.0f} B/s delivered over {bw['edges']} edges",
-              file=file)
-
-
 def cmd_reference(args):
-    from . import config, results, scenario, simulation
+    from . import config, reference, report, results
     cfg = config.load(args.config)
-    sc = scenario.build(cfg)
     results.prepare_out(args.out)
-    t0 = time.perf_counter()
-    recorder = simulation.run(sc, progress=_progress("reference"))
-    sim_s = time.perf_counter() - t0
-    summary = recorder.summary(mode="reference", wall_time_s=sim_s,
-                               frames_per_s=sc.frames / sim_s if sim_s > 0 else None)
-    results.write_all(args.out, recorder.rec, summary, figures=not args.no_figures)
-    print_indicators(summary)
-    print(f"simulated {sc.frames} frames x {sc.m} robots in {sim_s:.3f} s; wrote {args.out}/summary.json")
+    summary, rec = reference.run(cfg, progress=_progress("reference"))
+    results.write_all(args.out, rec, summary, figures=not args.no_figures)
+    report.print_indicators(summary)
+    print(f"simulated {summary['frames']} frames x {summary['robots']} robots in {summary['wall_time_s']:.3f} s; "
+          f"wrote {args.out}/summary.json")
     return 0
+
+
+def cmd_sweep(args):
+    """``formation sweep``: every run of a sweep file, on the distributed system or in this process."""
+    from . import launch, reference, report, sweep, sweep_rows
+    _base, specs = sweep.load_sweep(args.config)
+    print(f"sweep {args.config}: {len(specs)} run(s), runner {args.runner}, output {args.out}",
+          file=sys.stderr, flush=True)
+    if args.runner == "distributed":
+        # router, tracker and agents start once; the supervisor runs every spec and writes the outputs
+        return launch.run_system(args.config, args.out)
+    bar = report.ProgressBar(len(specs))
+    try:
+        summaries = reference.run_sweep(specs, args.out, bar, figures=not args.no_run_figures)
+    finally:
+        bar.close()
+    rows = [sweep_rows.row(s, summ) for s, summ in zip(specs, summaries)]
+    sweep_rows.write_outputs(args.out, rows, sweep.run_dirs(args.out, specs), figures=not args.no_figures)
+    print(report.format_table(rows))
+    print(f"wrote {os.path.join(args.out, 'sweep.json')}, sweep.csv and figures", file=sys.stderr)
+    return 1 if any(r.get("error") for r in rows) else 0
 
 
 def cmd_stability(args):
@@ -90,9 +96,18 @@ def build_parser():
     s.add_argument("--delay", type=int, default=None, help="neighbour errors this many frames late")
     s.set_defaults(func=cmd_stability)
 
-    from . import roles, sweep
+    from . import roles
     roles.add_parsers(sub)
-    sweep.add_sweep_parser(sub)
+
+    sw = sub.add_parser("sweep", help="run every combination of a sweep file (topologies x cases x communication)")
+    sw.add_argument("--config", required=True, help="sweep file: a run configuration plus a [sweep] table")
+    sw.add_argument("--out", required=True, help="output folder D (D/runs/<name>/, D/sweep.json, D/sweep.csv, figures)")
+    sw.add_argument("--runner", choices=("distributed", "reference"), default="distributed",
+                   help="distributed: the Zenoh system (formation.launch); reference: in-process oracle")
+    sw.add_argument("--no-figures", action="store_true", help="skip the sweep figures")
+    sw.add_argument("--no-run-figures", action="store_true",
+                   help="skip each run's paths.png / errors.png (reference runner)")
+    sw.set_defaults(func=cmd_sweep)
     return p
 
 

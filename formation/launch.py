@@ -18,7 +18,7 @@ import sys
 import time
 
 from . import config as config_mod
-from . import results
+from . import results, sweep
 
 STOP_GRACE = 3.0       # s between SIGTERM and SIGKILL
 ROUTER_TIMEOUT = 10.0  # s for the router to accept connections
@@ -58,7 +58,6 @@ def robots_needed(path) -> tuple[int, dict]:
     """Robots to launch and the fleet, from a run or sweep file (validated here, before anything starts)."""
     raw = config_mod.read_raw(path)
     if "sweep" in raw:
-        from . import sweep
         base, specs = sweep.load_sweep(path)
         return max(s.cfg["trajectory"]["robots"] for s in specs), base
     cfg = config_mod.resolve(raw)
@@ -154,8 +153,3 @@ def main(args):
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
-
-
-def run_sweep(config_path, out_dir):
-    """``formation sweep`` on the distributed system: the supervisor runs every spec."""
-    return run_system(config_path, out_dir)

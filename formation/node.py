@@ -51,9 +51,6 @@ class Inbox:
     def __init__(self):
         self.q = queue.SimpleQueue()
 
-    def put(self, event):
-        self.q.put(event)
-
     def get(self, timeout=None):
         """Next event, or None after ``timeout`` seconds."""
         try:

@@ -1,4 +1,6 @@
-"""Figures of a sweep (matplotlib, Agg backend, PNG), from the rows of :func:`formation.sweep.row`.
+"""Figures of a sweep (matplotlib, Agg backend, PNG), from the rows of :func:`formation.sweep_rows.row`.
+
+It only draws: every number comes from the rows (and the runs' ``record.npz`` for the paths).
 
 Written into the sweep folder ``D`` by :func:`sweep_figures`:
 
@@ -17,7 +19,7 @@ Written into the sweep folder ``D`` by :func:`sweep_figures`:
 ``tradeoff-share.png``      when share_every varies: P_form and P_ind against delivered bytes/s,
                             one line per topology through its sharing rates.
 ``delay.png``               when delay_frames varies: P_T against the delay, points the linear
-                            analysis (:mod:`formation.stability`) predicts unstable marked with a red
+                            analysis predicts unstable (the rows' ``predicted``) marked with a red
                             cross and the predicted critical delay as a dotted line.
 ``loss.png``, ``latency.png``  when those axes vary: P_T against them.
 
@@ -26,11 +28,12 @@ enter the path and bar figures; the others use every row.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 
 import numpy as np
+
+from .sweep import varied_axes
 
 START_WINDOW = 8.0    # s shown by the zoomed start-up figure paths-<case>-start.png
 PATH_JUMP = 0.01      # m moved within one frame that counts as a perturbation (teleport), not driving
@@ -71,17 +74,8 @@ def _save(fig, path):
     return path
 
 
-def _read_summary(run_dir):
-    try:
-        with open(os.path.join(run_dir, "summary.json")) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return None
-
-
 def sweep_figures(out_dir, rows, run_dirs) -> list[str]:
     """Every figure that applies to these rows; returns the paths written."""
-    from .sweep import varied_axes
     rows = list(rows)
     if not rows:
         return []
@@ -110,7 +104,7 @@ def sweep_figures(out_dir, rows, run_dirs) -> list[str]:
         written.append(tradeoff_figure(os.path.join(out_dir, "tradeoff-share.png"), rows, colours, axes))
     if "delay_frames" in axes:
         written.append(axis_figure(os.path.join(out_dir, "delay.png"), rows, colours, axes, "delay_frames",
-                                   "neighbour-error delay [frames]", dirs=dirs, stability=True))
+                                   "neighbour-error delay [frames]", stability=True))
     if "loss" in axes:
         written.append(axis_figure(os.path.join(out_dir, "loss.png"), rows, colours, axes, "loss",
                                    "error-message loss probability"))
@@ -314,7 +308,7 @@ def tradeoff_figure(path, rows, colours, axes):
     return _save(fig, path)
 
 
-def axis_figure(path, rows, colours, axes, along, xlabel, dirs=None, stability=False):
+def axis_figure(path, rows, colours, axes, along, xlabel, stability=False):
     """P_form, P_ind and P_total against one communication axis, one line per topology (and others)."""
     plt = _plt()
     groups = _groups(rows, axes, along)
@@ -322,15 +316,10 @@ def axis_figure(path, rows, colours, axes, along, xlabel, dirs=None, stability=F
     fig, axs = plt.subplots(1, 3, figsize=(14, 4.2))
     critical = {}
     if stability:
-        from . import sweep
         for key, grp in groups.items():
-            summ = _read_summary(dirs.get(grp[0]["name"])) if dirs else None
-            cfg = (summ or {}).get("config")
-            if cfg:
-                try:
-                    critical[key] = sweep.critical_delay(cfg, [r[along] for r in grp])
-                except Exception:          # a figure must not fail the sweep
-                    critical[key] = None
+            predicted = grp[0].get("predicted") or {}
+            if "critical_delay" in predicted:
+                critical[key] = predicted["critical_delay"]
     vals_all = []
     for key, grp in groups.items():
         c = colours[key[0]]

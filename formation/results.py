@@ -16,6 +16,7 @@ import os
 import numpy as np
 
 from . import indicators, topology
+from .config import ConfigError
 from .record import Record
 from .scenario import Scenario, topology_label
 
@@ -82,11 +83,11 @@ def summarize(rec: Record, sc: Scenario, present=None, **extra) -> dict:
     return out
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.generic):
         return x.item()
     if isinstance(x, np.ndarray):
@@ -98,7 +99,6 @@ def _jsonable(x):
 
 def prepare_out(out_dir):
     """Create the output folder up front, so an unwritable one fails before a run, not after."""
-    from .config import ConfigError
     try:
         os.makedirs(out_dir, exist_ok=True)
         probe = os.path.join(out_dir, ".write-test")
@@ -113,7 +113,7 @@ def write_summary(out_dir, summary: dict):
     os.makedirs(out_dir, exist_ok=True)
     tmp = os.path.join(out_dir, "summary.json.tmp")
     with open(tmp, "w") as f:
-        json.dump(_jsonable(summary), f, indent=2)
+        json.dump(jsonable(summary), f, indent=2)
         f.write("\n")
     os.replace(tmp, os.path.join(out_dir, "summary.json"))
 

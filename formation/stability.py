@@ -1,4 +1,4 @@
-"""Exact stability test of the linearised closed loop (DESIGN section 2).
+"""Exact stability test of the linearised closed loop (docs/design.md, "Stability").
 
 With the feedback linearisation exact (``h'' = w``) every axis closes as::
 
@@ -18,12 +18,24 @@ zero-order-hold double integrator (``e += dt e' + dt^2/2 a``) while the forward
 axis updates the speed at the frame end (``e += dt e'``, forward Euler, as
 ``zeta(k+1) = zeta(k) + dt u1``). The spectral radius reported is the larger
 of the two [choice]; stable iff it is < 1.
+
+:func:`predict` and :func:`critical_delay_swept` give the verdict for a run's
+configuration (what each sweep row and the delay figure show).
 """
 from __future__ import annotations
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from . import config, scenario
+from .controller import Gains
 from .topology import laplacian
+
+#: :func:`predict` covers delays up to this many frames; the eigenvalue problem grows as
+#: m (d + 2) (about 0.3 s at 120 frames, on one BLAS thread).
+PREDICT_MAX_DELAY = 120
+#: and fleets up to this many robots.
+PREDICT_MAX_ROBOTS = 64
 
 
 def continuous_matrix(L, kp, kd, kp_c, kd_c):
@@ -126,4 +138,54 @@ def critical_delay(A, gains, dt, max_delay=90):
     for d in range(max_delay + 1):
         if not analyse(A, gains, dt, d)["discrete"]["stable"]:
             return d
+    return None
+
+
+_predicted: dict = {}
+
+
+def predict(cfg) -> dict | None:
+    """Verdict of :func:`analyse` for a run's graph, gains, frame period and ``delay_frames``:
+    ``{"delay_frames", "stable", "continuous_stable", "spectral_radius"}``.
+
+    The model covers ``delay_frames`` only (share_every 1, no loss, no camera latency). None beyond
+    :data:`PREDICT_MAX_DELAY` frames or :data:`PREDICT_MAX_ROBOTS` robots (too slow per run).
+    Computed on one BLAS thread: the supervisor shares the cores with the tracker and agents,
+    where a threaded 200 x 200 eig is 10-50 times slower. Cached per graph, gains, period, delay.
+    """
+    delay = cfg["communication"]["delay_frames"]
+    if delay > PREDICT_MAX_DELAY or cfg["trajectory"]["robots"] > PREDICT_MAX_ROBOTS:
+        return None
+    A = scenario.adjacency(cfg)
+    g = cfg["gains"]
+    dt = scenario.frame_period(cfg)
+    key = (A.tobytes(), A.shape, tuple(tuple(g[k]) for k in ("kp", "kd", "kp_coupling", "kd_coupling")), dt, delay)
+    if key not in _predicted:
+        with threadpool_limits(limits=1, user_api="blas"):
+            v = analyse(A, Gains.from_config(g), dt, delay)
+        _predicted[key] = {"delay_frames": delay, "stable": v["stable"],
+                           "continuous_stable": v["continuous"]["stable"],
+                           "spectral_radius": v["discrete"]["spectral_radius"]}
+    return dict(_predicted[key])
+
+
+def critical_delay_swept(cfg, delays) -> int | None:
+    """Smallest delay (frames) at which :func:`predict` says a run's sampled loop is unstable,
+    searched up to ``max(delays)``: the swept delays first, then every delay between the last
+    stable swept one and the first unstable one. Equal to :func:`critical_delay` whenever the
+    loop is stable at every unswept delay below the last stable swept one (spectral radius grows
+    with delay for the graphs used here)."""
+    swept = sorted(set(int(d) for d in delays))
+    lo = -1
+    for d in swept:
+        v = predict(config.with_overrides(cfg, communication={"delay_frames": d}))
+        if v is None:
+            return None
+        if not v["stable"]:
+            for e in range(lo + 1, d):
+                between = predict(config.with_overrides(cfg, communication={"delay_frames": e}))
+                if between is not None and not between["stable"]:
+                    return e
+            return d
+        lo = d
     return None

@@ -17,7 +17,7 @@ import sys
 import time
 import uuid
 
-from formation import node, results, scenario, wire
+from formation import config, node, report, results, scenario, sweep, sweep_rows, wire
 
 from .recorder import Recorder, percentiles
 
@@ -305,16 +305,12 @@ class Supervisor:
 
 
 def main(args):
-    from formation import config as config_mod
-    from formation.cli import print_indicators
-
-    raw = config_mod.read_raw(args.config)
+    raw = config.read_raw(args.config)
     if "sweep" in raw:
-        from formation import sweep
         base, specs = sweep.load_sweep(args.config)
         fleet = base["experiment"]["fleet"]
     else:
-        cfg = config_mod.resolve(raw)
+        cfg = config.resolve(raw)
         fleet = cfg["experiment"]["fleet"]
     results.prepare_out(args.out)
     session = node.open_session(connect=args.connect)
@@ -326,13 +322,13 @@ def main(args):
             sup.log(f"run {cfg['experiment']['name']!r}: {scenario.frame_count(cfg)} frames, "
                     f"{cfg['trajectory']['robots']} robots, {cfg['experiment']['mode']}")
             summary = sup.run_config(cfg, args.out, wait_alive=args.wait)
-            print_indicators(summary)
-            _print_run_facts(summary)
+            report.print_indicators(summary)
+            report.print_run_facts(summary)
             if summary["error"]:
                 print(f"formation supervisor: run failed: {summary['error']}", file=sys.stderr)
                 return 1
             return 0
-        return run_sweep_specs(sup, base, specs, args.out, args.wait)
+        return run_sweep_specs(sup, specs, args.out, args.wait)
     except RunFailed as exc:
         print(f"formation supervisor: error: {exc}", file=sys.stderr)
         return 1
@@ -342,37 +338,19 @@ def main(args):
         session.close()
 
 
-def _print_run_facts(summary):
-    lat = summary["latency_ms"]
-    fps = summary.get("frames_per_s")
-    wall = summary["wall_time_s"]
-    print((f"wall {wall:.2f} s" if wall is not None else "not started") + (f", {fps:.0f} frames/s" if fps else "")
-          + f", rejected {summary['rejected_messages']} message(s)")
-    for name in ("pose_to_command", "error_delivery"):
-        p = lat.get(name)
-        if p:
-            print(f"latency {name.replace('_', ' ')}: p50 {p['p50']:.2f} ms, p90 {p['p90']:.2f} ms, "
-                  f"p99 {p['p99']:.2f} ms, max {p['max']:.2f} ms (n={p['n']})")
-    for ev in summary.get("events") or []:
-        print(f"event: {ev['event']}")
-
-
-def run_sweep_specs(sup, base, specs, out_dir, wait):
-    from formation import sweep
-    rows, dirs = [], []
-    bar = sweep.ProgressBar(len(specs))
+def run_sweep_specs(sup, specs, out_dir, wait):
+    """Every spec of a sweep on the live system, then the sweep's rows, outputs and table."""
+    rows, dirs = [], sweep.run_dirs(out_dir, specs)
+    bar = report.ProgressBar(len(specs))
     failed = 0
-    for n, spec in enumerate(specs):
-        d = os.path.join(out_dir, "runs", spec.name)
+    for n, (spec, d) in enumerate(zip(specs, dirs)):
         summary = sup.run_config(spec.cfg, d, wait_alive=wait)
         if summary["error"]:
             failed += 1
             sup.log(f"run {spec.name} failed: {summary['error']}")
-        rows.append(sweep.row(spec, summary))
-        dirs.append(d)
+        rows.append(sweep_rows.row(spec, summary))
         bar.update(n + 1, spec.name)
     bar.close()
-    sweep.write_outputs(out_dir, rows, dirs)
-    print(sweep.format_table(rows))
+    sweep_rows.write_outputs(out_dir, rows, dirs)
+    print(report.format_table(rows))
     return 1 if failed else 0
-

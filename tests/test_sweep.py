@@ -1,4 +1,4 @@
-"""Sweeps (formation.sweep): expansion, validation, outputs and the `formation sweep` command.
+"""Sweeps (formation.sweep, sweep_rows, reference, report): expansion, validation, outputs, the command.
 
 Everything here runs on the in-process reference loop (run_reference / --runner reference), with
 short runs, so it is fast.
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from conftest import run_formation
-from formation import config, sweep
+from formation import cli, config, reference, report, stability, sweep, sweep_rows
 from formation.config import ConfigError
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -200,9 +200,9 @@ def small_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     _, specs = sweep.expand(tomllib.loads(SMALL))
     calls = []
-    summaries = sweep.run_sweep_reference(specs, out, progress=lambda *a: calls.append(a), figures=False)
-    rows = [sweep.row(s, m) for s, m in zip(specs, summaries)]
-    written = sweep.write_outputs(out, rows, sweep.run_dirs(out, specs))
+    summaries = reference.run_sweep(specs, out, progress=lambda *a: calls.append(a), figures=False)
+    rows = [sweep_rows.row(s, m) for s, m in zip(specs, summaries)]
+    written = sweep_rows.write_outputs(out, rows, sweep.run_dirs(out, specs))
     return out, specs, summaries, rows, written, calls
 
 
@@ -263,14 +263,14 @@ def test_progress_hook_is_called_per_run(small_sweep):
 
 def test_format_table(small_sweep):
     _, specs, _, rows, _, _ = small_sweep
-    text = sweep.format_table(rows)
+    text = report.format_table(rows)
     lines = text.splitlines()
     assert lines[0].split() == ["topology", "case", "share_every", "P_ind", "P_form", "P_total", "delivered", "B/s"]
     assert len(lines) == 2 + len(specs)
     first = lines[2].split()
     assert first[:3] == ["A", "c1", "1"] and first[-1] == "0"
     assert float(first[3]) == pytest.approx(rows[0]["P_ind"], abs=6e-5)
-    md = sweep.markdown_table(rows)
+    md = report.markdown_table(rows)
     assert md.count("\n") == 1 + len(specs) and md.startswith("| topology | case | share_every |")
 
 
@@ -290,14 +290,15 @@ offset = [0.05, 0.05, 0.0]
 topologies = ["F"]
 delay_frames = [0, 2, 4]
 """)
-    summaries = sweep.run_sweep_reference(specs, tmp_path, figures=False)
-    rows = [sweep.row(s, m) for s, m in zip(specs, summaries)]
+    summaries = reference.run_sweep(specs, tmp_path, figures=False)
+    rows = [sweep_rows.row(s, m) for s, m in zip(specs, summaries)]
     assert [r["predicted"]["stable"] for r in rows] == [True, True, False]
     cfg = specs[0].cfg
     expected = stability.critical_delay(scenario.adjacency(cfg), Gains.from_config(cfg["gains"]),
                                         scenario.frame_period(cfg), 4)
-    assert expected == 3 and sweep.critical_delay(cfg, [0, 2, 4]) == 3
-    sweep.write_outputs(tmp_path, rows, sweep.run_dirs(tmp_path, specs))
+    assert expected == 3 and stability.critical_delay_swept(cfg, [0, 2, 4]) == 3
+    assert [r["predicted"]["critical_delay"] for r in rows] == [3, 3, 3]     # what the figure draws
+    sweep_rows.write_outputs(tmp_path, rows, sweep.run_dirs(tmp_path, specs))
     assert (tmp_path / "delay.png").read_bytes()[:8] == PNG
 
 
@@ -313,7 +314,7 @@ class _Stream(io.StringIO):
 
 def test_progress_bar_line_per_run_when_not_a_tty():
     s = _Stream(False)
-    bar = sweep.ProgressBar(3, stream=s)
+    bar = report.ProgressBar(3, stream=s)
     bar(0, "A", 10, 100)            # within-run progress: silent without a TTY
     bar.update(1, "A")
     bar(2, "B")
@@ -324,7 +325,7 @@ def test_progress_bar_line_per_run_when_not_a_tty():
 
 def test_progress_bar_redraws_one_line_on_a_tty():
     s = _Stream(True)
-    bar = sweep.ProgressBar(4, stream=s, width=8)
+    bar = report.ProgressBar(4, stream=s, width=8)
     bar(0, "A", 50, 100)
     bar(2, "B")
     bar.close()
@@ -337,7 +338,7 @@ def test_progress_bar_redraws_one_line_on_a_tty():
 def test_command_reference_runner(write_toml, tmp_path, capsys):
     path = write_toml(SMALL.replace("duration = 1.5", "duration = 0.5"))
     out = tmp_path / "out"
-    rc = sweep.main(["--config", path, "--out", str(out), "--runner", "reference", "--no-run-figures"])
+    rc = cli.main(["sweep", "--config", path, "--out", str(out), "--runner", "reference", "--no-run-figures"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert printed.splitlines()[0].split()[:3] == ["topology", "case", "share_every"]
@@ -354,19 +355,16 @@ def test_command_reference_runner(write_toml, tmp_path, capsys):
 
 def test_command_reports_bad_sweep_in_one_line(write_toml, tmp_path, capsys):
     path = write_toml("[sweep]\nshare_every = [0]\n")
-    rc = sweep.main(["--config", path, "--out", str(tmp_path / "o"), "--runner", "reference"])
+    rc = cli.main(["sweep", "--config", path, "--out", str(tmp_path / "o"), "--runner", "reference"])
     err = capsys.readouterr().err
     assert rc == 2 and err.strip() == "formation: error: sweep.share_every[0]: must be >= 1, got 0"
     assert not (tmp_path / "o").exists()
 
 
 def test_add_sweep_parser_registers_the_subcommand():
-    import argparse
-    p = argparse.ArgumentParser()
-    sub = p.add_subparsers(dest="command")
-    sweep.add_sweep_parser(sub)
+    p = cli.build_parser()
     args = p.parse_args(["sweep", "--config", "f.toml", "--out", "d"])
-    assert (args.command, args.runner, args.func) == ("sweep", "distributed", sweep.cmd_sweep)
+    assert (args.command, args.runner, args.func) == ("sweep", "distributed", cli.cmd_sweep)
     assert p.parse_args(["sweep", "--config", "f", "--out", "d", "--runner", "reference"]).runner == "reference"
     with pytest.raises(SystemExit):
         p.parse_args(["sweep", "--config", "f", "--out", "d", "--runner", "magic"])

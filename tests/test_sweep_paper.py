@@ -9,7 +9,7 @@ import os
 
 import pytest
 
-from formation import config, sweep
+from formation import config, reference, stability, sweep
 from formation.scenario import frame_count
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -22,7 +22,7 @@ def experiment(name):
 def run_all(specs):
     rows = {}
     for spec in specs:
-        summary, _ = sweep.run_reference(spec)
+        summary, _ = reference.run(spec.cfg)
         rows[(spec.topology, spec.case) + tuple(spec.comm.values())] = summary
     return rows
 
@@ -32,7 +32,7 @@ def run_all(specs):
 def bandwidth_sweep():
     _, specs = sweep.expand({"experiment": {"duration": 2.0},
                              "sweep": {"topologies": ["A", "B", "C", "D", "E", "F"], "share_every": [1, 4, 7]}})
-    return specs, [sweep.run_reference(s)[0] for s in specs]
+    return specs, [reference.run(s.cfg)[0] for s in specs]
 
 
 @pytest.mark.parametrize("topology, edges", [("A", 0), ("B", 12), ("C", 6), ("D", 3), ("E", 8), ("F", 4)])
@@ -186,14 +186,14 @@ def test_comm_delay_sweep_reaches_past_every_predicted_critical_delay():
     _, specs = sweep.load_sweep(experiment("comm-delay.toml"))
     delays = sorted({s.comm["delay_frames"] for s in specs})
     first = {s.topology: s.cfg for s in specs if s.comm["delay_frames"] == 0}
-    got = {t: sweep.critical_delay(first[t], delays) for t in "FEC"}
+    got = {t: stability.critical_delay_swept(first[t], delays) for t in "FEC"}
     assert got == {"F": 3, "E": 10, "C": 14}
     for t in "FE":          # the refinement between swept delays agrees with the exhaustive search
         cfg = first[t]
         assert stability.critical_delay(scenario.adjacency(cfg), Gains.from_config(cfg["gains"]),
                                         scenario.frame_period(cfg), max(delays)) == got[t]
     # B: stable at 22 frames, unstable at 23 (searching B from 0 exhaustively is slow for a unit test)
-    b = [sweep.predicted_stability(config.with_overrides(first["B"], communication={"delay_frames": d}))["stable"]
+    b = [stability.predict(config.with_overrides(first["B"], communication={"delay_frames": d}))["stable"]
          for d in (21, 22, 23)]
     assert b == [True, True, False]
     assert max(delays) > 23

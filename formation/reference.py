@@ -1,0 +1,41 @@
+"""``formation reference`` and ``formation sweep --runner reference``: runs in this process.
+
+:func:`run` is one configuration through :func:`formation.simulation.run` (the exact loop,
+driving the processes' own logic), timed, with the summary the supervisor would write
+(:meth:`formation.supervisor.recorder.Recorder.summary`, ``mode = "reference"``).
+"""
+from __future__ import annotations
+
+import time
+
+from . import results, scenario, simulation
+from .sweep import run_dirs
+
+
+def run(cfg, progress=None):
+    """One resolved configuration: ``(summary, record)``. ``progress(k, l)`` now and then."""
+    sc = scenario.build(cfg)
+    t0 = time.perf_counter()
+    recorder = simulation.run(sc, progress=progress)
+    wall = time.perf_counter() - t0
+    summary = recorder.summary(mode="reference", wall_time_s=wall,
+                               frames_per_s=sc.frames / wall if wall > 0 else None)
+    return summary, recorder.rec
+
+
+def run_sweep(specs, out_dir, progress=None, figures=True):
+    """Every :class:`formation.sweep.RunSpec`, written to ``D/runs/<name>/``; returns the summaries.
+
+    ``progress(done, name, frame=None, frames=None)`` as :class:`formation.report.ProgressBar`.
+    """
+    summaries = []
+    for n, (spec, d) in enumerate(zip(specs, run_dirs(out_dir, specs))):
+        if progress is not None:
+            progress(n, spec.name, 0, scenario.frame_count(spec.cfg))
+        hook = (lambda k, l, _n=n, _s=spec: progress(_n, _s.name, k + 1, l)) if progress is not None else None
+        summary, rec = run(spec.cfg, progress=hook)
+        results.write_all(d, rec, summary, figures=figures)
+        summaries.append(summary)
+        if progress is not None:
+            progress(n + 1, spec.name)
+    return summaries
