@@ -5,7 +5,7 @@
 of robots i receives from is ``N_i = {j : A[i, j] = 1}``. The Laplacian is
 ``L = D - A`` with ``D = diag(|N_i|)``.
 
-Presets (DESIGN section 5, for four robots; they generalise to m robots):
+Presets (docs/design.md, "References and topologies"; for four robots, they generalise to m robots):
 A none, B complete, C undirected chain 1-2-..-m, D directed chain 1->2->..->m,
 E undirected ring, F directed ring 1->2->..->m->1.
 """

@@ -3,7 +3,7 @@
 Every kind is a centre path ``c(t)`` plus a rigid, non-rotating formation
 offset per robot: ``r_i(t) = c(t) + (d_i, 0)`` with
 ``d_i = ((m+1)/2 - i) * spacing`` (m), so robot 1 is the right-most, robot m
-the left-most, and every ``|r_i - r_j|`` is constant (DESIGN section 5).
+the left-most, and every ``|r_i - r_j|`` is constant (docs/design.md, "References and topologies").
 Hence ``r'_i = c'`` (m/s) and ``r''_i = c''`` (m/s^2) for every robot.
 
 Kinds:

@@ -6,7 +6,7 @@ The kinematics (paper eq. 1) are::
     x' = v cos(theta),  y' = v sin(theta),  theta' = omega
 
 With ``(v, omega)`` held over a frame of ``dt`` seconds the motion is an arc,
-integrated exactly (DESIGN section 3, step 5)::
+integrated exactly (docs/design.md, "The discrete loop", step 5)::
 
     theta+ = theta + omega dt
     x+     = x + (v / omega) (sin theta+ - sin theta)

@@ -1,6 +1,6 @@
 """The wire format: Zenoh keys and msgpack payloads, with validation.
 
-Keys (DESIGN section 8), ``<i>`` the 1-based robot id::
+Keys (docs/design.md, "Keys and payloads"), ``<i>`` the 1-based robot id::
 
     formation/<fleet>/robot/<i>/pose     tracker -> agent i      POSE
     formation/<fleet>/robot/<i>/error    agent i -> receivers    ERROR  xi_i(k)

@@ -1,4 +1,4 @@
-"""The TOML configuration (DESIGN section 6): defaults, and every kind of bad input rejected with its key."""
+"""The TOML configuration (docs/design.md, "Configuration"): defaults, and every kind of bad input rejected with its key."""
 from __future__ import annotations
 
 import pytest

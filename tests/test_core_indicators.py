@@ -1,4 +1,4 @@
-"""Indicators P_ind, P_form, P_total (paper eqs. 27-30, DESIGN section 4) on hand-computed examples."""
+"""Indicators P_ind, P_form, P_total (paper eqs. 27-30, docs/design.md "Indicators") on hand-computed examples."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""The reference loop against the linear theory of the closed loop (DESIGN sections 2-3).
+"""The reference loop against the linear theory of the closed loop (docs/design.md, "The control law" and "The discrete loop").
 
 With noise and wheel limits off, the feedback linearisation is exact in continuous time (h'' = w), so
 each axis of the tracking error obeys

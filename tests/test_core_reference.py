@@ -1,4 +1,4 @@
-"""`formation reference` outputs (DESIGN section 7) and perturbations (sections 3 and 5)."""
+"""`formation reference` outputs (docs/design.md, "Outputs") and perturbations ("The discrete loop")."""
 from __future__ import annotations
 
 import json

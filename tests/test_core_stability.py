@@ -1,4 +1,4 @@
-"""Stability verdicts (DESIGN section 2): continuous Hurwitz test, sampled loop with delay, CLI."""
+"""Stability verdicts (docs/design.md, "Stability"): continuous Hurwitz test, sampled loop with delay, CLI."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""Topology as data: presets A-F (DESIGN section 5), edge lists, generators, Laplacian.
+"""Topology as data: presets A-F (docs/design.md, "References and topologies"), edge lists, generators, Laplacian.
 
 Convention: edge j -> i means robot i receives robot j's error, A[i, j] = 1 (0-based indices).
 """

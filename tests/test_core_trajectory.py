@@ -1,4 +1,4 @@
-"""References r_i(t), r'_i, r''_i: finite differences, platoon-rectangle geometry (DESIGN section 5)."""
+"""References r_i(t), r'_i, r''_i: finite differences, platoon-rectangle geometry (docs/design.md, "References and topologies")."""
 from __future__ import annotations
 
 import math

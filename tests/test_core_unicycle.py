@@ -1,4 +1,4 @@
-"""Unicycle body: exact arc integration, e-puck wheel limits, heading wrap (DESIGN section 3, step 5)."""
+"""Unicycle body: exact arc integration, e-puck wheel limits, heading wrap (docs/design.md, "The discrete loop", step 5)."""
 from __future__ import annotations
 
 import math
