@@ -39,7 +39,8 @@ class RobotBrain:
         self.rows = slice(robots.start, robots.stop)
         self.realtime = realtime
         self.wheel_speed_max, self.axle = sc.limits
-        self.zeta = controller.initial_zeta(sc.reference.at_rows(0.0, self.rows)[1])
+        rd0 = np.broadcast_to(sc.reference.at_rows(0.0, self.rows)[1], (len(robots), 2))
+        self.zeta = controller.initial_zeta(rd0)   # (n,) m/s
         self.est = None                      # pose estimate of the last frame (n, 3)
         self.v = np.zeros(len(robots))       # last command (m/s, rad/s)
         self.omega = np.zeros(len(robots))

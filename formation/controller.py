@@ -50,7 +50,7 @@ class Gains:
 def tracking_error(pose, zeta, r, rd):
     """``xi = (r - h, r' - h')`` as ``(n, 4)``, with ``h' = zeta (cos theta, sin theta)``.
 
-    ``pose`` ``(n, 3)`` measured; ``zeta`` ``(n,)``; ``r``, ``rd`` ``(n, 2)``.
+    ``pose`` ``(n, 3)`` measured; ``zeta`` ``(n,)``; ``r`` ``(n, 2)``; ``rd`` ``(n, 2)`` or ``(1, 2)``.
     """
     pose = np.asarray(pose, dtype=float)
     th = pose[:, 2]

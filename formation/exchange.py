@@ -100,16 +100,24 @@ class NeighbourErrors:
         self.held = np.zeros((n, 4))
         self.has = np.zeros(n, bool)
         self.used = np.full(n, -1, np.int64)
+        self._every = np.ones(n, bool)
 
-    def take(self, edges, s, xi):
-        """Take the messages of frame s on ``edges`` (indices) with values ``xi`` ``(len(edges), 4)``.
+    def take(self, edges: slice, s, xi):
+        """Take the messages of frame s on the edges ``edges`` (a slice) with values ``xi`` ``(n, 4)``.
 
-        Each is lost or kept by :func:`lost`; returns the ``(len(edges),)`` mask of those kept.
+        Each is lost or kept by :func:`lost`; returns the ``(n,)`` mask of those kept.
         """
-        arrive = ~lost(self.seed, self.receivers[edges], self.senders[edges], s, self.loss)
-        kept = edges[arrive]
-        self.held[kept] = xi[arrive]
-        self.has[kept] = True
+        if self.loss <= 0:                          # nothing is lost: skip the draw
+            arrive = self._every[edges]
+        else:
+            arrive = ~lost(self.seed, self.receivers[edges], self.senders[edges], s, self.loss)
+        if arrive.all():
+            self.held[edges] = xi
+            self.has[edges] = True
+        else:
+            held = self.held[edges]                 # a view: writes go to the table
+            held[arrive] = xi[arrive]
+            self.has[edges] |= arrive
         self.used[edges] = s
         return arrive
 
@@ -129,7 +137,13 @@ class InProcessDelivery:
         self.published_bytes = 0
         self.link_msgs = np.zeros(len(table.receivers), np.int64)
         self.link_bytes = np.zeros(len(table.receivers), np.int64)
-        self._all = np.arange(len(table.receivers))
+        self._sizes = {}                             # frame -> error message size (bytes)
+
+    def _size(self, k):
+        size = self._sizes.get(k)
+        if size is None:
+            size = self._sizes[k] = wire.error_size(RUN_ID_TEMPLATE, k)
+        return size
 
     def deliver(self, k, xi):
         """Publish every robot's ``xi`` ``(m, 4)`` of frame k (when due), take what is wanted at k."""
@@ -137,15 +151,16 @@ class InProcessDelivery:
         if publishes(k, t.share_every):
             self.history[k] = xi
             self.published_msgs += len(xi)
-            self.published_bytes += len(xi) * wire.error_size(RUN_ID_TEMPLATE, k)
+            self.published_bytes += len(xi) * self._size(k)
         s = wanted_frame(k, t.share_every, t.delay_frames)
         if s >= 0 and s != self.last:
             self.last = s
-            arrive = t.take(self._all, s, self.history[s][t.senders])
+            arrive = t.take(slice(None), s, self.history[s][t.senders])
             self.link_msgs += arrive
-            self.link_bytes += arrive * wire.error_size(RUN_ID_TEMPLATE, s)
+            self.link_bytes += arrive * self._size(s)
             for old in [f for f in self.history if f < s]:
                 del self.history[old]
+                self._sizes.pop(old, None)
 
 
 class WireDelivery:
@@ -187,7 +202,7 @@ class WireDelivery:
         x, size = self.buf[e].pop(s)
         for old in [f for f in self.buf[e] if f < s]:
             del self.buf[e][old]
-        if not self.table.take(np.array([e]), s, x[None, :])[0]:
+        if not self.table.take(slice(e, e + 1), s, x[None, :])[0]:
             self.lost_msgs += 1
             self.link_msgs[e] -= 1
             self.link_bytes[e] -= size

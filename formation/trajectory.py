@@ -142,12 +142,12 @@ class Reference:
         return r, rd, rdd
 
     def at_rows(self, t: float, rows: slice):
-        """``(r, r', r'')`` of the robots ``rows`` (a slice of 0-based ids), each ``(n, 2)``: what a
+        """``(r, r', r'')`` of the robots ``rows`` (a slice of 0-based ids): ``r`` ``(n, 2)``, and
+        ``r'``, ``r''`` ``(1, 2)``, the same for every robot (they broadcast against n rows). What a
         robot brain needs per frame, without building the rest of the fleet (the same floats as
         those rows of :meth:`at`)."""
         c, cd, cdd = self.path.at(t)
-        r = self.offsets[rows] + c
-        return r, np.broadcast_to(cd, r.shape), np.broadcast_to(cdd, r.shape)
+        return self.offsets[rows] + c, cd[None, :], cdd[None, :]
 
     def pose0(self) -> np.ndarray:
         """Reference poses ``(m, 3)`` at t = 0, heading along r'(0)."""

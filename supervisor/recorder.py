@@ -32,7 +32,7 @@ class Recorder:
         self.rec = Record.empty(l, m)
         self.rec.t[:] = np.arange(l) * sc.dt
         for k in range(l):
-            self.rec.ref[k] = sc.reference.at(k * sc.dt)[0]
+            self.rec.ref[k] = sc.reference.at_rows(k * sc.dt, slice(None))[0]
         self.have_truth = np.zeros(l, bool)
         self.have_cmd = np.zeros((l, m), bool)
 
