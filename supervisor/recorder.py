@@ -26,6 +26,8 @@ def percentiles(samples) -> dict | None:
 
 
 class Recorder:
+    """The :class:`~formation.record.Record` of one run, filled as truth and commands arrive."""
+
     def __init__(self, sc: Scenario):
         self.sc = sc
         l, m = sc.frames, sc.m

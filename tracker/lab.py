@@ -26,6 +26,8 @@ def perturbations_from(items, sc: Scenario):
 
 
 class Lab:
+    """The bodies ``q`` ``(m, 3)`` (m, m, rad) and the camera of one run."""
+
     def __init__(self, sc: Scenario):
         a = sc.cfg["arena"]
         self.sc = sc
