@@ -5,10 +5,13 @@ concept: :mod:`unicycle` (body), :mod:`camera` (measurement), :mod:`trajectory`
 (references), :mod:`topology` (graph), :mod:`controller` (the control law),
 :mod:`exchange` (emulated communication), :mod:`indicators` (P_T),
 :mod:`config` (the TOML file), :mod:`scenario` (config -> arrays),
-:mod:`simulation` (the in-process reference loop), :mod:`stability`,
-:mod:`wire` (keys and payloads) and :mod:`results` (outputs).
-The processes live in :mod:`formation.agents`, :mod:`formation.tracker` and
-:mod:`formation.supervisor`.
+:mod:`stability`, :mod:`wire` (keys and payloads), :mod:`record` (the
+per-frame record) and :mod:`results` (outputs). On top of it:
+:mod:`simulation` (the reference loop, driving the roles' own logic),
+:mod:`reference`, :mod:`sweep`, :mod:`sweep_rows`, :mod:`plots`, :mod:`report`,
+and the commands (:mod:`cli`, :mod:`roles`, :mod:`launch`). The processes
+live in :mod:`formation.agents`, :mod:`formation.tracker` and
+:mod:`formation.supervisor`. The design: ``docs/design.md``.
 """
 
 import os as _os
