@@ -64,8 +64,9 @@ def tracking_error(pose, zeta, r, rd):
 def coupling_sum(xi_self, xi_neighbours):
     """``sum_j (xi_i - xi_j)`` for one robot: ``(4,)`` from ``(4,)`` and ``(k, 4)``.
 
-    Summed in the order given (the agents pass neighbours by increasing id, as
-    :func:`fleet_coupling` does), so both paths round alike.
+    Summed in the order given. The runtime uses :func:`fleet_coupling` for any number of
+    rows (a robot brain of one row or of the whole fleet); it sums each robot's neighbours in
+    increasing id, starting from 0, so it rounds exactly as this sum in that order does.
     """
     acc = np.zeros(4)
     for row in xi_neighbours:
