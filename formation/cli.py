@@ -26,7 +26,7 @@ def cmd_reference(args):
     cfg = config.load(args.config)
     results.prepare_out(args.out)
     summary, rec = reference.run(cfg, progress=_progress("reference"))
-    results.write_all(args.out, rec, summary, figures=not args.no_figures)
+    results.write_all(args.out, rec, summary, figures=not args.no_figures, mcap=args.mcap)
     report.print_indicators(summary)
     print(f"simulated {summary['frames']} frames x {summary['robots']} robots in {summary['wall_time_s']:.3f} s; "
           f"wrote {args.out}/summary.json")
@@ -41,10 +41,10 @@ def cmd_sweep(args):
           file=sys.stderr, flush=True)
     if args.runner == "distributed":
         # router, tracker and agents start once; the supervisor runs every spec and writes the outputs
-        return launch.run_system(args.config, args.out)
+        return launch.run_system(args.config, args.out, mcap=args.mcap)
     bar = report.ProgressBar(len(specs))
     try:
-        summaries = reference.run_sweep(specs, args.out, bar, figures=not args.no_run_figures)
+        summaries = reference.run_sweep(specs, args.out, bar, figures=not args.no_run_figures, mcap=args.mcap)
     finally:
         bar.close()
     rows = [sweep_rows.row(s, summ) for s, summ in zip(specs, summaries)]
@@ -88,6 +88,7 @@ def build_parser():
     r.add_argument("--config", required=True)
     r.add_argument("--out", required=True)
     r.add_argument("--no-figures", action="store_true", help="skip paths.png / errors.png")
+    r.add_argument("--mcap", action="store_true", help="also write D/run.mcap (Foxglove channels)")
     r.set_defaults(func=cmd_reference)
 
     s = sub.add_parser("stability", help="exact stability test of the linearised loop")
@@ -107,6 +108,7 @@ def build_parser():
     sw.add_argument("--no-figures", action="store_true", help="skip the sweep figures")
     sw.add_argument("--no-run-figures", action="store_true",
                    help="skip each run's paths.png / errors.png (reference runner)")
+    sw.add_argument("--mcap", action="store_true", help="also write D/runs/<name>/run.mcap for every run")
     sw.set_defaults(func=cmd_sweep)
     return p
 

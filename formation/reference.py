@@ -23,10 +23,11 @@ def run(cfg, progress=None):
     return summary, recorder.rec
 
 
-def run_sweep(specs, out_dir, progress=None, figures=True):
+def run_sweep(specs, out_dir, progress=None, figures=True, mcap=False):
     """Every :class:`formation.sweep.RunSpec`, written to ``D/runs/<name>/``; returns the summaries.
 
-    ``progress(done, name, frame=None, frames=None)`` as :class:`formation.report.ProgressBar`.
+    ``progress(done, name, frame=None, frames=None)`` as :class:`formation.report.ProgressBar`;
+    ``mcap`` also writes each run's ``run.mcap``.
     """
     summaries = []
     for n, (spec, d) in enumerate(zip(specs, run_dirs(out_dir, specs))):
@@ -34,7 +35,7 @@ def run_sweep(specs, out_dir, progress=None, figures=True):
             progress(n, spec.name, 0, scenario.frame_count(spec.cfg))
         hook = (lambda k, l, _n=n, _s=spec: progress(_n, _s.name, k + 1, l)) if progress is not None else None
         summary, rec = run(spec.cfg, progress=hook)
-        results.write_all(d, rec, summary, figures=figures)
+        results.write_all(d, rec, summary, figures=figures, mcap=mcap)
         summaries.append(summary)
         if progress is not None:
             progress(n + 1, spec.name)
