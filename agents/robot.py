@@ -6,6 +6,7 @@ brain, ``formation reference`` one brain over all m rows. Per frame k
 (docs/design.md, "The discrete loop")::
 
     sense(k, z, valid)   the pose used (the camera's, or dead reckoning on a dropout), xi(k)
+    sharing.decide(k,xi) who publishes xi(k) (periodic or event trigger, formation.exchange)
     ...                  neighbour errors taken into brain.neighbours (formation.exchange)
     act()                coupling, w, (v, omega) and zeta(k+1)
 
@@ -46,8 +47,10 @@ class RobotBrain:
         self.omega = np.zeros(len(robots))
         self.pending = None                  # (k, z (n,3), xi (n,4), rdd (n,2)) sensed, not yet acted on
         self.neighbours = exchange.NeighbourErrors(sc, robots)
+        self.sharing = exchange.Sharing(sc.comm, sc.dt, len(robots))   # who publishes when (either trigger)
+        self.holds = self.sharing.holds(not realtime)                 # event trigger, lockstep: hold markers
         # agent process only (one row): the neighbour messages from the wire, and frame bookkeeping
-        self.wire = exchange.WireDelivery(self.neighbours)
+        self.wire = exchange.WireDelivery(self.neighbours, realtime, self.holds)
         self.nbrs = [int(j) for j in self.neighbours.senders]   # increasing ids
         self.next_k = 0                      # lockstep: the frame expected next
         self.last_pose_k = -1
@@ -87,7 +90,8 @@ class RobotBrain:
     def on_pose(self, k, p, ok):
         """Camera pose ``p`` (3 numbers) of frame k. Returns ``(outputs, reject_reason)``.
 
-        Outputs are tuples ``("error", k, xi4)`` and ``("cmd", k, v, omega, pose3, xi4)``.
+        Outputs are tuples ``("error", k, xi4)``, ``("hold", k)`` (event trigger, lockstep: nothing
+        published at k) and ``("cmd", k, v, omega, pose3, xi4)``.
         """
         if self.realtime:
             if k <= self.last_pose_k:
@@ -97,8 +101,10 @@ class RobotBrain:
         self.last_pose_k = k
         xi = self.sense(k, np.array([p], dtype=float), np.array([ok]))
         out = []
-        if exchange.publishes(k, self.neighbours.share_every):
+        if self.sharing.decide(k, xi)[0]:
             out.append(("error", k, xi[0]))
+        elif self.holds:
+            out.append(("hold", k))
         if self.realtime:
             self.wire.take_newest(k)
         cmd = self._try_command()
@@ -107,7 +113,8 @@ class RobotBrain:
         return out, None
 
     def on_error(self, j, k, xi, size):
-        """Neighbour j's error of frame k (``size`` payload bytes). Returns ``(outputs, reject_reason)``."""
+        """Neighbour j's error of frame k (``size`` payload bytes), or its hold marker (``xi`` None).
+        Returns ``(outputs, reject_reason)``."""
         why = self.wire.receive(j, k, xi, size, max(self.next_k, self.last_pose_k))
         if why or self.realtime:
             return [], why
@@ -129,6 +136,12 @@ class RobotBrain:
         return [self.nbrs[e] for e in self.wire.missing(self.pending[0])]
 
     @property
+    def held(self) -> dict:
+        """The neighbour error held from each neighbour j (0-based): ``(4,)``, or None before any."""
+        nb = self.neighbours
+        return {j: (nb.held[e].copy() if nb.has[e] else None) for e, j in enumerate(self.nbrs)}
+
+    @property
     def link_msgs(self) -> dict:
         """Error messages delivered from each neighbour j (0-based)."""
         return dict(zip(self.nbrs, self.wire.link_msgs))
@@ -137,6 +150,15 @@ class RobotBrain:
     def link_bytes(self) -> dict:
         """Payload bytes delivered from each neighbour j (0-based)."""
         return dict(zip(self.nbrs, self.wire.link_bytes))
+
+    @property
+    def hold_msgs(self) -> dict:
+        """Hold markers delivered from each neighbour j (0-based)."""
+        return dict(zip(self.nbrs, self.wire.hold_msgs))
+
+    @property
+    def hold_bytes(self) -> dict:
+        return dict(zip(self.nbrs, self.wire.hold_bytes))
 
     @property
     def lost_msgs(self) -> int:

@@ -27,6 +27,23 @@ the distributed runtime differ:
 
 Both apply the same rules (:func:`publishes`, :func:`wanted_frame`,
 :func:`lost`) through :meth:`NeighbourErrors.take`.
+
+Event-triggered sharing (``trigger = "event"``, ``share_every`` must be 1): robot j
+publishes ``xi_j(k)`` when k = 0 or
+
+    ||xi_j(k) - xi_j(p)||_2 > c0 + c1 exp(-alpha t_k),      t_k = k dt,
+
+with p the last frame j published at and ||.||_2 the Euclidean norm of the 4-vector
+``(e_x, e_y, e_x', e_y')`` (m and m/s mixed, as in P_ind; c0, c1 in those units, alpha in
+1/s). Receiver i uses from j the newest ``xi_j(n)`` published at a frame ``n <= k - d`` and
+not lost on j -> i (the draw of :func:`lost` keyed by the publishing frame n); none yet: no
+coupling term from j. In lockstep, where a receiver waits for frame ``k - d`` of every
+neighbour, a robot that does not publish at frame n sends a *hold marker* for n instead
+(``wire.encode_hold``: run, frame and robot only), so "nothing new at n" is told apart
+from "the message of n is late". Markers are not subject to the emulated loss (they stand
+for the lockstep synchronisation, not for data) and are counted apart from the error
+payloads. Realtime receivers never wait, so nothing is sent on frames without a
+publication.
 """
 from __future__ import annotations
 
@@ -40,6 +57,9 @@ RUN_ID_TEMPLATE = "00000000"
 HORIZON = 64
 
 _M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+TRIGGERS = ("periodic", "event")
 
 
 def publishes(k, share_every):
@@ -78,6 +98,74 @@ def lost(seed, receiver, sender, frame, loss):
     return u < loss
 
 
+# ---------------------------------------------------------------- event-triggered sharing
+def event_threshold(k, dt, c0, c1, alpha):
+    """Trigger threshold ``c0 + c1 exp(-alpha k dt)`` at frame k (units of xi; dt in s, alpha in 1/s)."""
+    return c0 + c1 * np.exp(-alpha * (k * dt))
+
+
+def error_distance(xi, xi_last):
+    """Row-wise Euclidean norm ``||xi - xi_last||_2`` of ``(rows, 4)`` arrays.
+
+    Written out term by term (element-wise IEEE operations only), so a row gives the
+    same bits whether it is computed alone (an agent) or with the whole fleet (the reference).
+    """
+    d = np.asarray(xi, dtype=float) - np.asarray(xi_last, dtype=float)
+    return np.sqrt(((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2]) + d[:, 3] * d[:, 3])
+
+
+def event_due(k, xi, xi_last, threshold):
+    """Bool per row: publish at frame k (``k == 0`` or the distance exceeds ``threshold``)."""
+    if k == 0:
+        return np.ones(len(xi), bool)
+    return error_distance(xi, xi_last) > threshold
+
+
+class Sharing:
+    """Which rows (robots) publish their error at each frame, for either trigger.
+
+    ``rows`` robots are decided together (the whole fleet in the reference, one row in an
+    agent); :meth:`decide` must be called once per frame, in frame order. It keeps, per row,
+    the last published error ``xi(p)`` and counts the frames published.
+    """
+
+    def __init__(self, comm: dict, dt: float, rows: int):
+        self.trigger = comm.get("trigger", "periodic")
+        self.share_every = comm["share_every"]
+        self.dt = dt
+        self.c0 = comm.get("event_c0", 0.0)
+        self.c1 = comm.get("event_c1", 0.0)
+        self.alpha = comm.get("event_alpha", 0.0)
+        self.last = np.zeros((rows, 4))
+        self.published = np.zeros(rows, np.int64)
+
+    @property
+    def event(self) -> bool:
+        return self.trigger == "event"
+
+    def holds(self, lockstep: bool) -> bool:
+        """Whether frames without a publication send a hold marker (event trigger, lockstep)."""
+        return self.event and lockstep
+
+    def decide(self, k, xi):
+        """Bool ``(rows,)``: who publishes ``xi(k)`` (``(rows, 4)``) at frame k."""
+        if not self.event:
+            pub = np.full(len(self.last), publishes(k, self.share_every))
+        else:
+            pub = event_due(k, xi, self.last, event_threshold(k, self.dt, self.c0, self.c1, self.alpha))
+            self.last[pub] = xi[pub]
+        self.published += pub
+        return pub
+
+
+def publications(comm: dict, dt: float, xi) -> np.ndarray:
+    """Bool ``(l, m)``: who published at each frame, for errors ``xi`` ``(l, m, 4)`` in frame order
+    (the same decisions as the run that produced them; a NaN row publishes only at k = 0)."""
+    xi = np.asarray(xi, dtype=float)
+    sharing = Sharing(comm, dt, xi.shape[1])
+    return np.array([sharing.decide(k, xi[k]) for k in range(len(xi))], bool).reshape(len(xi), xi.shape[1])
+
+
 class NeighbourErrors:
     """The neighbour errors held by a set of robots, one row per in-edge (vectorised over edges).
 
@@ -85,7 +173,7 @@ class NeighbourErrors:
     (a ``range``), sorted by receiver then sender as in :class:`formation.scenario.Scenario`;
     ``local`` is each edge's receiver as a row of that set. ``held`` ``(E, 4)`` is the newest
     xi_j taken on each edge, ``has`` ``(E,)`` whether there is one yet, ``used`` ``(E,)`` the
-    frame it was published at (-1: none).
+    frame last taken (-1: none).
     """
 
     def __init__(self, sc, robots: range):
@@ -102,15 +190,19 @@ class NeighbourErrors:
         self.used = np.full(n, -1, np.int64)
         self._every = np.ones(n, bool)
 
-    def take(self, edges: slice, s, xi):
+    def take(self, edges: slice, s, xi, published=None):
         """Take the messages of frame s on the edges ``edges`` (a slice) with values ``xi`` ``(n, 4)``.
 
-        Each is lost or kept by :func:`lost`; returns the ``(n,)`` mask of those kept.
+        ``published`` ``(n,)`` marks the edges whose sender published at s (None: all; the others
+        carried a hold marker and leave what is held). Each message is lost or kept by
+        :func:`lost`; returns the ``(n,)`` mask of those kept.
         """
         if self.loss <= 0:                          # nothing is lost: skip the draw
             arrive = self._every[edges]
         else:
             arrive = ~lost(self.seed, self.receivers[edges], self.senders[edges], s, self.loss)
+        if published is not None:
+            arrive = published & arrive
         if arrive.all():
             self.held[edges] = xi
             self.has[edges] = True
@@ -126,17 +218,24 @@ class InProcessDelivery:
     """The exchange inside one process (the reference): every robot's xi(k) is in memory.
 
     Counts what the distributed runtime counts: messages and payload bytes published, and
-    per edge the messages and bytes that arrived (not lost).
+    per edge the messages and bytes delivered by the wanted frames (not lost); hold markers
+    (event trigger, lockstep) apart.
     """
 
-    def __init__(self, table: NeighbourErrors):
+    def __init__(self, table: NeighbourErrors, holds=False):
         self.table = table
+        self.holds = holds
         self.history = {}
         self.last = -1
         self.published_msgs = 0
         self.published_bytes = 0
-        self.link_msgs = np.zeros(len(table.receivers), np.int64)
-        self.link_bytes = np.zeros(len(table.receivers), np.int64)
+        n = len(table.receivers)
+        self.link_msgs = np.zeros(n, np.int64)
+        self.link_bytes = np.zeros(n, np.int64)
+        self.hold_msgs = 0
+        self.hold_bytes = 0
+        self.link_hold_msgs = np.zeros(n, np.int64)
+        self.link_hold_bytes = np.zeros(n, np.int64)
         self._sizes = {}                             # frame -> error message size (bytes)
 
     def _size(self, k):
@@ -145,19 +244,31 @@ class InProcessDelivery:
             size = self._sizes[k] = wire.error_size(RUN_ID_TEMPLATE, k)
         return size
 
-    def deliver(self, k, xi):
-        """Publish every robot's ``xi`` ``(m, 4)`` of frame k (when due), take what is wanted at k."""
+    def deliver(self, k, xi, pub):
+        """Publish the rows ``pub`` ``(m,)`` of every robot's ``xi`` ``(m, 4)`` at frame k (the others
+        send a hold marker when ``holds``), then take what is wanted at frame k."""
         t = self.table
-        if publishes(k, t.share_every):
-            self.history[k] = xi
-            self.published_msgs += len(xi)
-            self.published_bytes += len(xi) * self._size(k)
+        n_pub = int(pub.sum())
+        if n_pub:
+            self.history[k] = (xi, pub)
+            self.published_msgs += n_pub
+            self.published_bytes += n_pub * self._size(k)
+        if self.holds and n_pub < len(pub):
+            self.history.setdefault(k, (xi, pub))
+            self.hold_msgs += len(pub) - n_pub
+            self.hold_bytes += (len(pub) - n_pub) * wire.hold_size(RUN_ID_TEMPLATE, k)
         s = wanted_frame(k, t.share_every, t.delay_frames)
-        if s >= 0 and s != self.last:
+        if s >= 0 and s != self.last and s in self.history:
             self.last = s
-            arrive = t.take(slice(None), s, self.history[s][t.senders])
+            sent, sent_pub = self.history[s]
+            on_edge = sent_pub[t.senders]
+            arrive = t.take(slice(None), s, sent[t.senders], on_edge)
             self.link_msgs += arrive
             self.link_bytes += arrive * self._size(s)
+            if self.holds:
+                marked = ~on_edge
+                self.link_hold_msgs += marked
+                self.link_hold_bytes += marked * wire.hold_size(RUN_ID_TEMPLATE, s)
             for old in [f for f in self.history if f < s]:
                 del self.history[old]
                 self._sizes.pop(old, None)
@@ -166,46 +277,69 @@ class InProcessDelivery:
 class WireDelivery:
     """The exchange of one agent process: neighbour messages arrive one at a time.
 
-    :meth:`receive` buffers a message (or says why it is refused); :meth:`take_wanted`
-    (lockstep) takes the wanted frame's message from every edge once all are in;
-    :meth:`take_newest` (realtime) takes the newest message due on each edge. Counters per
-    edge: messages and payload bytes that arrived, less those then lost.
+    :meth:`receive` buffers a message, an error or a hold marker (``xi`` None), or says why it is
+    refused; :meth:`take_wanted` (lockstep) takes the wanted frame's message from every edge once
+    all are in; :meth:`take_newest` (realtime) takes the newest error due on each edge. Counters
+    per edge: lockstep counts what the wanted frames delivered (as the reference does, whatever
+    else arrives before the run ends), realtime what arrived, less what was then lost; hold
+    markers apart.
     """
 
-    def __init__(self, table: NeighbourErrors):
+    def __init__(self, table: NeighbourErrors, realtime: bool, holds: bool):
         self.table = table
+        self.realtime = realtime
+        self.holds = holds
         self.edge_of = {int(j): e for e, j in enumerate(table.senders)}
-        self.buf = [{} for _ in table.senders]
-        self.link_msgs = [0] * len(table.senders)
-        self.link_bytes = [0] * len(table.senders)
+        n = len(table.senders)
+        self.buf = [{} for _ in range(n)]
+        self.link_msgs = [0] * n
+        self.link_bytes = [0] * n
+        self.hold_msgs = [0] * n
+        self.hold_bytes = [0] * n
         self.lost_msgs = 0
 
     def receive(self, j, k, xi, size, newest_k):
-        """Buffer neighbour j's xi of frame k (``size`` payload bytes); returns a reject reason or None.
-
-        ``newest_k`` is the newest frame the robot itself is at (for the "future" check).
-        """
+        """Buffer neighbour j's xi of frame k (``size`` payload bytes; ``xi`` None: a hold marker);
+        returns a reject reason or None. ``newest_k``: the newest frame the robot itself is at."""
         e = self.edge_of.get(j)
         if e is None:
             return "wrong robot"
+        if xi is None and not self.holds:
+            return "unexpected hold"     # only the event trigger in lockstep sends hold markers
         t = self.table
         if k <= t.used[e] or k in self.buf[e]:
             return "stale"
         if k > newest_k + t.delay_frames + t.share_every + HORIZON:
             return "future"
-        self.buf[e][k] = (np.asarray(xi, dtype=float), size)
-        self.link_msgs[e] += 1
-        self.link_bytes[e] += size
+        self.buf[e][k] = (None if xi is None else np.asarray(xi, dtype=float), size)
+        if self.realtime:
+            self._count(e, xi is None, size, +1)     # realtime: delivered on arrival
         return None
+
+    def _count(self, e, hold, size, sign):
+        if hold:
+            self.hold_msgs[e] += sign
+            self.hold_bytes[e] += sign * size
+        else:
+            self.link_msgs[e] += sign
+            self.link_bytes[e] += sign * size
 
     def _take(self, e, s):
         x, size = self.buf[e].pop(s)
         for old in [f for f in self.buf[e] if f < s]:
             del self.buf[e][old]
-        if not self.table.take(slice(e, e + 1), s, x[None, :])[0]:
+        if x is None:                        # hold marker: j published nothing at s, keep what is held
+            self.table.used[e] = s
+            if not self.realtime:
+                self._count(e, True, size, +1)
+            return
+        if self.table.take(slice(e, e + 1), s, x[None, :])[0]:
+            if not self.realtime:
+                self._count(e, False, size, +1)
+        else:
             self.lost_msgs += 1
-            self.link_msgs[e] -= 1
-            self.link_bytes[e] -= size
+            if self.realtime:
+                self._count(e, False, size, -1)
 
     def missing(self, k):
         """Edges whose wanted message for frame k has not arrived yet (lockstep)."""
@@ -229,9 +363,9 @@ class WireDelivery:
         return True
 
     def take_newest(self, k):
-        """Realtime: on every edge take the newest buffered message published at or before k - d."""
+        """Realtime: on every edge take the newest buffered error published at or before k - d."""
         limit = k - self.table.delay_frames
         for e, buf in enumerate(self.buf):
-            ready = [f for f in buf if f <= limit]
+            ready = [f for f, (x, _size) in buf.items() if f <= limit and x is not None]
             if ready:
                 self._take(e, max(ready))

@@ -59,7 +59,9 @@ class LiveView:
         self.sc = sc
         self.t0 = time.time_ns()
         self.robots = [self.ch.robot(i) for i in range(sc.m)]
-        self.msgs, self.nbytes = fv.link_schedule(sc, run_id)
+        self.run_id = run_id
+        # the event trigger's deliveries depend on the errors: computed from the record as it fills
+        self.msgs, self.nbytes = (None, None) if sc.comm["trigger"] == "event" else fv.link_schedule(sc, run_id)
         self.F = fv.frames_per_window(sc)
         self.shown = {}
         self.t_last = 0.0
@@ -122,7 +124,9 @@ class LiveView:
     def _second(self, rec, k0, k1, t_ns):
         sc = self.sc
         if self.ch.links.has_sinks():
-            self.ch.links.log(fv.links_msg(sc, k0, k1, self.msgs[k0:k1].sum(axis=0), self.nbytes[k0:k1].sum(axis=0)),
+            msgs, nbytes = (self.msgs, self.nbytes) if self.msgs is not None else \
+                fv.link_schedule(sc, self.run_id, rec.xi[:k1])
+            self.ch.links.log(fv.links_msg(sc, k0, k1, msgs[k0:k1].sum(axis=0), nbytes[k0:k1].sum(axis=0)),
                               log_time=t_ns)
         if self.ch.indicators.has_sinks():
             xi, meas = rec.xi[:k1], rec.pose_meas[:k1, :, :2]

@@ -26,6 +26,11 @@ class Record:
     published_bytes: int = 0
     link_msgs: np.ndarray | None = None    # (E,) error messages delivered per edge
     link_bytes: np.ndarray | None = None   # (E,) payload bytes delivered per edge
+    published_frames: np.ndarray | None = None   # (m,) frames at which each robot published its error
+    hold_msgs: int = 0                           # hold markers sent (event trigger, lockstep)
+    hold_bytes: int = 0
+    link_hold_msgs: np.ndarray | None = None     # (E,) hold markers delivered per edge
+    link_hold_bytes: np.ndarray | None = None
 
     @classmethod
     def empty(cls, l, m):

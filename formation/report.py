@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 import time
 
-from .sweep import format_value, varied_axes
+from .sweep import EVENT_KEYS, format_value, varied_axes
 
 
 def print_indicators(summary, file=None):
@@ -22,6 +22,11 @@ def print_indicators(summary, file=None):
         print(f"error exchange: {bw['error_msgs_per_s']:.1f} msg/s, {bw['error_payload_bytes_per_s']:.0f} B/s "
               f"published, {bw['error_delivered_bytes_per_s']:.0f} B/s delivered over {bw['edges']} edges",
               file=file)
+        pf = summary.get("published_fraction") or {}
+        if bw.get("hold_msgs_per_s") or (pf.get("total") is not None and pf["total"] < 1.0):
+            print(f"published at {100.0 * pf.get('total', 0.0):.1f}% of the frames; hold markers "
+                  f"{bw.get('hold_msgs_per_s', 0.0):.1f} msg/s, {bw.get('hold_delivered_bytes_per_s', 0.0):.0f} B/s "
+                  f"delivered", file=file)
 
 
 def print_run_facts(summary, file=None):
@@ -41,17 +46,39 @@ def print_run_facts(summary, file=None):
         print(f"event: {ev['event']}", file=file)
 
 
+def _event_columns(rows):
+    """Trigger columns of the tables when event-triggered runs are present: the varied event keys,
+    the published fraction and the hold-marker bytes/s delivered."""
+    if not any(r.get("trigger") == "event" for r in rows):
+        return [], []
+    keys = [k for k in EVENT_KEYS if len({r.get(k) for r in rows}) > 1]
+    return keys, ["sent %", "hold B/s"]
+
+
+def _event_cells(r, extra):
+    """The "sent %" and "hold B/s" cells of a row (none when ``extra`` is empty)."""
+    cells = []
+    if extra:
+        pf = r.get("published_fraction")
+        hold = (r.get("bandwidth") or {}).get("hold_delivered_bytes_per_s")
+        cells += ["-" if pf is None else f"{100 * pf:.1f}", "-" if hold is None else f"{hold:.0f}"]
+    return cells
+
+
 def format_table(rows) -> str:
     """Plain-text table: topology, case, the varied communication axes, P_ind, P_form, P_total, B/s."""
     rows = list(rows)
     axes = varied_axes(rows)
-    head = ["topology", "case", *axes, "P_ind", "P_form", "P_total", "delivered B/s"]
+    ekeys, eextra = _event_columns(rows)
+    head = ["topology", "case", *axes, *ekeys, "P_ind", "P_form", "P_total", "delivered B/s", *eextra]
     body = []
     for r in rows:
         bw = (r.get("bandwidth") or {}).get("error_delivered_bytes_per_s")
-        cells = [str(r["topology"]), str(r["case"]), *(format_value(r[a]) for a in axes)]
+        cells = [str(r["topology"]), str(r["case"]), *(format_value(r[a]) for a in axes),
+                 *(format_value(r.get(k)) for k in ekeys)]
         cells += ["-" if r.get(k) is None else f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append("-" if bw is None else f"{bw:.0f}")
+        cells += _event_cells(r, eextra)
         if r.get("error"):
             cells[-1] += "  (failed)"
         body.append(cells)
@@ -66,13 +93,16 @@ def markdown_table(rows) -> str:
     """The same table in Markdown (for docs)."""
     rows = list(rows)
     axes = varied_axes(rows)
-    head = ["topology", "case", *axes, "P_ind", "P_form", "P_total", "delivered B/s"]
+    ekeys, eextra = _event_columns(rows)
+    head = ["topology", "case", *axes, *ekeys, "P_ind", "P_form", "P_total", "delivered B/s", *eextra]
     out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + "|"]
     for r in rows:
         bw = (r.get("bandwidth") or {}).get("error_delivered_bytes_per_s")
-        cells = [str(r["topology"]), str(r["case"]), *(format_value(r[a]) for a in axes)]
+        cells = [str(r["topology"]), str(r["case"]), *(format_value(r[a]) for a in axes),
+                 *(format_value(r.get(k)) for k in ekeys)]
         cells += ["-" if r.get(k) is None else f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append("-" if bw is None else f"{bw:.0f}")
+        cells += _event_cells(r, eextra)
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 

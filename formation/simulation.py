@@ -12,7 +12,8 @@ Frame period ``dt = 1/camera_rate``; at frame k, ``t_k = k dt``:
 
 1. apply perturbations due (first frame with t_k >= t_p); measure ``z(k)``   (lab);
 2. ``xi(k)`` from ``z(k)``, ``zeta(k)`` and ``r, r', r''`` at t_k             (brain.sense);
-3. neighbour errors per :mod:`formation.exchange` (by default ``xi_j(k)``)   (in memory here);
+3. who publishes (periodic or event trigger), then the neighbour errors per
+   :mod:`formation.exchange` (by default ``xi_j(k)``)                         (in memory here);
 4. ``w``, ``(v, omega) = (zeta, u2/zeta)``, ``zeta(k+1) = zeta(k) + dt u1``  (brain.act);
 5. wheel limits and exact unicycle integration over dt                      (lab.step).
 
@@ -37,7 +38,7 @@ def run(sc: Scenario, progress=None) -> Recorder:
     """Run the loop for ``sc.frames`` frames; returns the recorder. ``progress(k, l)`` now and then."""
     lab = Lab(sc)
     brain = RobotBrain(sc, range(sc.m))
-    delivery = InProcessDelivery(brain.neighbours)
+    delivery = InProcessDelivery(brain.neighbours, holds=brain.sharing.holds(sc.cfg["experiment"]["mode"] == "lockstep"))
     recorder = Recorder(sc)
     l = sc.frames
     tick = time.monotonic()
@@ -45,7 +46,7 @@ def run(sc: Scenario, progress=None) -> Recorder:
         q, z, ok = lab.frame(k)
         recorder.on_truth(k, q, z, ok)
         xi = brain.sense(k, z, ok)
-        delivery.deliver(k, xi)
+        delivery.deliver(k, xi, brain.sharing.decide(k, xi))
         _, z_used, xi, v, omega = brain.act()
         recorder.on_cmd(brain.rows, k, v, omega, z_used, xi)
         lab.step(v, omega)
@@ -53,7 +54,8 @@ def run(sc: Scenario, progress=None) -> Recorder:
             tick = time.monotonic()
             progress(k, l)
     recorder.count_exchange(delivery.published_msgs, delivery.published_bytes,
-                            delivery.link_msgs, delivery.link_bytes)
+                            delivery.link_msgs, delivery.link_bytes, brain.sharing.published.copy(),
+                            (delivery.hold_msgs, delivery.hold_bytes, delivery.link_hold_msgs, delivery.link_hold_bytes))
     return recorder
 
 

@@ -11,6 +11,11 @@ A sweep file is a normal run configuration (docs/design.md, "Configuration") plu
     loss         = [0.0, 0.2]
     latency      = [0.0, 0.1]        #   [arena] latency (s)
 
+    [[sweep.comm]]                   # optional communication variants (a further axis, before the
+    label = "ev2"                    #   ones above): each a partial [communication] table, e.g.
+    trigger = "event"                #   periodic {share_every = 5} against event-triggered sharing;
+    event_c0 = 0.002                 #   label optional (default from the keys: "share5", "ev-c0_0.002")
+
     [[sweep.case]]                   # optional; without cases there is one case, "base"
     name = "ic1"
     description = "robot 1 starts behind"          # optional, for figure titles
@@ -50,7 +55,9 @@ AXES = {
     "loss": ("communication", "loss", "prob", "loss"),
     "latency": ("arena", "latency", "float0", "lat"),
 }
-SWEEP_KEYS = ("topologies", "case", *AXES)
+SWEEP_KEYS = ("topologies", "case", "comm", *AXES)
+#: event-trigger keys a row carries (they vary through [[sweep.comm]] variants).
+EVENT_KEYS = ("trigger", "event_c0", "event_c1", "event_alpha")
 CASE_KEYS = ("name", "description", "initial", "perturbation")
 TOPOLOGY_TABLE_KEYS = ("label", "preset", "edges", "generator", "k")
 MAX_RUNS = 10_000
@@ -88,24 +95,29 @@ def expand(raw: dict):
     topologies = _topologies(sw, base)
     cases = _cases(sw, base)
     axes = _axes(sw)
+    variants = _comm_variants(sw, base)
     combos = list(itertools.product(*(values for _, values in axes)))
-    total = len(topologies) * len(cases) * len(combos)
+    total = len(topologies) * len(cases) * len(combos) * len(variants)
     if total > MAX_RUNS:
         raise ConfigError(f"sweep: {total} runs in the cross product; at most {MAX_RUNS}")
     specs, names = [], set()
     for case in cases:
         for label, slug, ttable in topologies:
-            for combo in combos:
+            for (vlabel, variant), combo in itertools.product(variants, combos):
                 comm = {key: value for (key, _), value in zip(axes, combo)}
                 name = _run_name(slug, case["name"] if case["named"] else None, axes, comm)
+                if vlabel is not None:
+                    name = f"{slug}-{case['name']}-{vlabel}" if case["named"] else f"{slug}-{vlabel}"
+                    name += name_tail if (name_tail := _run_name("", None, axes, comm)) else ""
                 if name in names:
                     raise ConfigError(f"sweep: two runs would both be named {name!r}; rename a case or topology")
                 names.add(name)
                 overrides = {"topology": copy.deepcopy(ttable), "experiment": {"name": name},
-                             "communication": {}, "arena": {}}
+                             "communication": dict(variant), "arena": {}}
                 for key, value in comm.items():
                     table, k = AXES[key][0], AXES[key][1]
                     overrides[table][k] = value
+                comm = {**variant, **comm}
                 for lst in ("initial", "perturbation"):
                     if case[lst] is not None:
                         overrides[lst] = copy.deepcopy(case[lst])
@@ -229,6 +241,49 @@ def _cases(sw, base):
                     raise ConfigError(f"{where}.{exc}") from None
                 case[lst] = copy.deepcopy(item[lst])
         out.append(case)
+    return out
+
+
+def _variant_label(v):
+    if v.get("trigger") == "event":
+        parts = ["ev"] + [f"{short}_{format_value(v[k])}" for k, short in (("event_c0", "c0"), ("event_c1", "c1"),
+                                                                   ("event_alpha", "a")) if k in v]
+    else:
+        parts = [AXES[k][3] + format_value(v[k]) for k in ("share_every", "delay_frames", "loss") if k in v]
+    parts += [f"{k}{format_value(x)}" for k, x in v.items() if k not in AXES and k not in EVENT_KEYS]
+    return _slug("-".join(parts) or "base")
+
+
+def _comm_variants(sw, base):
+    """``[(label, partial [communication] table)]`` of ``[[sweep.comm]]``; ``[(None, {})]`` without it."""
+    if "comm" not in sw:
+        return [(None, {})]
+    items = sw["comm"]
+    if not isinstance(items, list) or not items:
+        raise ConfigError(f"sweep.comm: expected an array of tables [[sweep.comm]], got {items!r}")
+    known = list(config.SCHEMA["communication"])
+    out, seen = [], {}
+    for n, item in enumerate(items):
+        where = f"sweep.comm[{n}]"
+        if not isinstance(item, dict):
+            raise ConfigError(f"{where}: expected a table, got {item!r}")
+        config.check_keys(where, item, ["label", *known])
+        variant = {k: v for k, v in item.items() if k != "label"}
+        try:
+            resolved = config.with_overrides(base, communication=variant)["communication"]
+        except ConfigError as exc:
+            msg = str(exc)
+            raise ConfigError(f"{where}.{msg[len('communication.'):]}" if msg.startswith("communication.")
+                              else f"{where}: {msg}") from None
+        variant = {k: resolved[k] for k in variant}
+        label = item.get("label", _variant_label(variant))
+        if not isinstance(label, str) or not _SAFE.match(label):
+            raise ConfigError(f"{where}.label: expected letters, digits, '.', '_' or '-' "
+                              f"(it becomes part of a folder name), got {label!r}")
+        if label in seen:
+            raise ConfigError(f"{where}: duplicate variant {label!r} (also sweep.comm[{seen[label]}]); give it a label")
+        seen[label] = n
+        out.append((label, variant))
     return out
 
 

@@ -15,12 +15,14 @@ import os
 
 from . import plots, stability
 from .results import jsonable
-from .sweep import RunSpec
+from .sweep import EVENT_KEYS, RunSpec
 
 CSV_COLUMNS = ("name", "topology", "case", "share_every", "delay_frames", "loss", "latency",
                "P_ind", "P_form", "P_total", "frames", "edges",
                "error_msgs_per_s", "error_payload_bytes_per_s", "error_delivered_bytes_per_s",
-               "error_delivered_msgs_per_s", "predicted_stable", "spectral_radius", "mode", "error")
+               "error_delivered_msgs_per_s", "predicted_stable", "spectral_radius", "mode", "error",
+               *EVENT_KEYS, "published_fraction", "hold_msgs_per_s", "hold_delivered_bytes_per_s",
+               "exchange_delivered_bytes_per_s")
 
 
 def row(spec: RunSpec, summary: dict) -> dict:
@@ -45,6 +47,8 @@ def row(spec: RunSpec, summary: dict) -> dict:
         "delay_frames": cfg["communication"]["delay_frames"],
         "loss": cfg["communication"]["loss"],
         "latency": cfg["arena"]["latency"],
+        **{k: cfg["communication"][k] for k in EVENT_KEYS},
+        "published_fraction": (summary.get("published_fraction") or {}).get("total"),
         "P_ind": _num(summary.get("P_ind")),
         "P_form": _num(summary.get("P_form")),
         "P_total": _num(summary.get("P_total")),
@@ -72,10 +76,12 @@ def csv_record(r: dict) -> dict:
     bw = r.get("bandwidth") or {}
     pred = r.get("predicted") or {}
     out = {k: r.get(k) for k in ("name", "topology", "case", "share_every", "delay_frames", "loss", "latency",
-                                 "P_ind", "P_form", "P_total", "frames", "mode", "error")}
+                                 "P_ind", "P_form", "P_total", "frames", "mode", "error",
+                                 *EVENT_KEYS, "published_fraction")}
     out["edges"] = bw.get("edges", len(r.get("edges") or []))
     for k in ("error_msgs_per_s", "error_payload_bytes_per_s", "error_delivered_bytes_per_s",
-              "error_delivered_msgs_per_s"):
+              "error_delivered_msgs_per_s", "hold_msgs_per_s", "hold_delivered_bytes_per_s",
+              "exchange_delivered_bytes_per_s"):
         out[k] = bw.get(k)
     out["predicted_stable"] = pred.get("stable")
     out["spectral_radius"] = pred.get("spectral_radius")

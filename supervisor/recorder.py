@@ -65,11 +65,19 @@ class Recorder:
     def complete(self) -> bool:
         return bool(self.have_truth.all() and self.have_cmd.all())
 
-    def count_exchange(self, published_msgs, published_bytes, link_msgs, link_bytes):
-        """The error exchange's counters: published in all, delivered per edge (``(E,)``)."""
-        r = self.rec
+    def count_exchange(self, published_msgs, published_bytes, link_msgs, link_bytes, published_frames,
+                       holds=(0, 0, None, None)):
+        """The error exchange's counters: published in all, delivered per edge (``(E,)``), the frames
+        each robot published at (``(m,)``), and ``holds`` = (sent msgs, sent bytes, delivered msgs
+        (E,), delivered bytes (E,)) of the event trigger's hold markers."""
+        r, E = self.rec, len(self.sc.receivers)
         r.published_msgs, r.published_bytes = int(published_msgs), int(published_bytes)
         r.link_msgs, r.link_bytes = np.asarray(link_msgs, np.int64), np.asarray(link_bytes, np.int64)
+        r.published_frames = np.asarray(published_frames, np.int64)
+        h_msgs, h_bytes, h_link_msgs, h_link_bytes = holds
+        r.hold_msgs, r.hold_bytes = int(h_msgs), int(h_bytes)
+        r.link_hold_msgs = np.zeros(E, np.int64) if h_link_msgs is None else np.asarray(h_link_msgs, np.int64)
+        r.link_hold_bytes = np.zeros(E, np.int64) if h_link_bytes is None else np.asarray(h_link_bytes, np.int64)
 
     def count_agents(self, agent_stats: dict):
         """:meth:`count_exchange` from the agents' own counters (``{robot id: stats message}``)."""
@@ -79,9 +87,16 @@ class Recorder:
             for j, msgs, nbytes in s.get("links", []):
                 per_link[(rid - 1, j - 1)] = (msgs, nbytes)
         got = [per_link.get((i, j), (0, 0)) for i, j in zip(sc.receivers, sc.senders)]
+        holds = {(rid - 1, j - 1): (n, b) for rid, s in agent_stats.items() for j, n, b in s.get("hold_links", [])}
+        held = [holds.get((i, j), (0, 0)) for i, j in zip(sc.receivers, sc.senders)]
+        # a robot without counters counts as publishing nothing
+        frames = [agent_stats.get(i + 1, {}).get("published_msgs", 0) for i in range(sc.m)]
         self.count_exchange(sum(s.get("published_msgs", 0) for s in agent_stats.values()),
                             sum(s.get("published_bytes", 0) for s in agent_stats.values()),
-                            [g[0] for g in got], [g[1] for g in got])
+                            [g[0] for g in got], [g[1] for g in got], frames,
+                            (sum(s.get("hold_msgs", 0) for s in agent_stats.values()),
+                             sum(s.get("hold_bytes", 0) for s in agent_stats.values()),
+                             [h[0] for h in held], [h[1] for h in held]))
 
     def summary(self, **extra) -> dict:
         """:func:`formation.results.summarize` of what was recorded (``extra`` added as given)."""
