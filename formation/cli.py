@@ -41,7 +41,7 @@ def cmd_sweep(args):
           file=sys.stderr, flush=True)
     if args.runner == "distributed":
         # router, tracker and agents start once; the supervisor runs every spec and writes the outputs
-        return launch.run_system(args.config, args.out, mcap=args.mcap)
+        return launch.run_system(args.config, args.out, mcap=args.mcap, secure=args.secure)
     bar = report.ProgressBar(len(specs))
     try:
         summaries = reference.run_sweep(specs, args.out, bar, figures=not args.no_run_figures, mcap=args.mcap)
@@ -110,6 +110,8 @@ def build_parser():
     sw.add_argument("--runner", choices=("distributed", "reference"), default="distributed",
                    help="distributed: the Zenoh system (formation.launch); reference: in-process oracle")
     sw.add_argument("--no-figures", action="store_true", help="skip the sweep figures")
+    sw.add_argument("--secure", action="store_true",
+                    help="distributed runner: throwaway keys, every role over mutual TLS with access control")
     sw.add_argument("--no-run-figures", action="store_true",
                    help="skip each run's paths.png / errors.png (reference runner)")
     sw.add_argument("--mcap", action="store_true", help="also write D/runs/<name>/run.mcap for every run")

@@ -98,13 +98,30 @@ class System:
                 p.wait()
 
 
-def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None) -> int:
-    """Launch everything for a run or sweep file; returns the supervisor's exit code."""
+def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None, secure=False) -> int:
+    """Launch everything for a run or sweep file; returns the supervisor's exit code.
+
+    ``secure``: throwaway keys (removed afterwards) and every role over mutual TLS.
+    """
     m, cfg = robots_needed(config_path)
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    keys = []
+    if secure:
+        import shutil
+        import tempfile
+
+        from . import security
+        keys_dir = tempfile.mkdtemp(prefix="formation-keys-")
+        cleanup_keys = lambda: shutil.rmtree(keys_dir, ignore_errors=True)  # noqa: E731
+        try:
+            security.make_keys(keys_dir, m)
+        except BaseException:
+            cleanup_keys()
+            raise
+        keys = ["--keys", keys_dir]
     system = System(out_dir)
     interrupted = []
 
@@ -113,15 +130,16 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        router = system.spawn("router", ["router", "--listen", endpoint])
+        router = system.spawn("router", ["router", "--listen", endpoint, *keys])
         wait_port(port, ROUTER_TIMEOUT, router)
-        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet])
+        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet, *keys])
         for i in range(1, m + 1):
-            system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet])
+            system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet, *keys])
         print(f"formation run: router {endpoint}, tracker, {m} agent(s), supervisor "
-              f"(logs in {system.logs})", file=stream, flush=True)
+              f"(logs in {system.logs}){', mutual TLS with throwaway keys' if secure else ''}",
+              file=stream, flush=True)
         sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),
-                                          "--connect", endpoint, "--wait", "30",
+                                          "--connect", endpoint, "--wait", "30", *keys,
                                           *(["--mcap"] if mcap else []),
                                           *(["--foxglove", foxglove] if foxglove else [])], log=False)
         reported = set()
@@ -147,6 +165,8 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
         system.stop()
         for s, h in old.items():
             signal.signal(s, h)
+        if secure:
+            cleanup_keys()
 
 
 def main(args):
@@ -154,7 +174,8 @@ def main(args):
         from . import live
         live.parse_address(args.foxglove)      # a bad address fails before anything starts
     try:
-        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove)
+        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove,
+                          secure=getattr(args, "secure", False))
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
