@@ -214,7 +214,7 @@ class Tracker:
             lab.command(i, v_i, omega_i, now - t0)
             if kc == last_k:
                 got[i] = True
-                cmd[i] = vi, wi
+                cmd[i] = v_i, omega_i
             sent = t_pub.get(kc)
             if sent is not None and len(lat) < SAMPLES_MAX:
                 lat.append(1000.0 * (now - sent))
