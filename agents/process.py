@@ -207,8 +207,8 @@ class Agent:
                 self.hold_bytes += len(payload)
                 self.sent_errors.append(payload)     # a waiting neighbour may need the marker again
             else:
-                _, k, v, w, pose, xi = out
-                payload = wire.encode_cmd(self.run, k, self.id, v, w, pose, xi, ts)
+                _, k, v, omega, pose, xi = out
+                payload = wire.encode_cmd(self.run, k, self.id, v, omega, pose, xi, ts)
                 self.cmd_pub.put(payload)
                 self.sent_cmd = (k, payload)
 

@@ -12,7 +12,21 @@ seeded, so lockstep stays deterministic. With ``share_every = n``,
 * robot i then uses the newest message it holds; a neighbour it holds nothing
   from yet contributes no coupling term [choice].
 
-The defaults ``n = 1, d = 0, p = 0`` are the exact loop of DESIGN section 3.
+The defaults ``n = 1, d = 0, p = 0`` are the exact loop (docs/design.md, "The
+discrete loop").
+
+What a robot holds of its neighbours is one :class:`NeighbourErrors` table per
+robot brain. How messages reach it is the one place where the reference and
+the distributed runtime differ:
+
+* :class:`InProcessDelivery` (``formation reference``): every robot's xi(k) is
+  handed over in memory, and the wanted message of every edge is taken at once;
+* :class:`WireDelivery` (an agent process): messages arrive one by one from
+  the wire, are buffered per neighbour, and are taken when wanted (lockstep:
+  once all are in; realtime: the newest one due).
+
+Both apply the same rules (:func:`publishes`, :func:`wanted_frame`,
+:func:`lost`) through :meth:`NeighbourErrors.take`.
 
 Event-triggered sharing (``trigger = "event"``, ``share_every`` must be 1): robot j
 publishes ``xi_j(k)`` when k = 0 or
@@ -34,6 +48,13 @@ publication.
 from __future__ import annotations
 
 import numpy as np
+
+from . import wire
+
+#: a run id of the length the runtime uses, so the reference counts the same payload bytes.
+RUN_ID_TEMPLATE = "00000000"
+#: neighbour frames further ahead than this are rejected as "future".
+HORIZON = 64
 
 _M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -143,3 +164,208 @@ def publications(comm: dict, dt: float, xi) -> np.ndarray:
     xi = np.asarray(xi, dtype=float)
     sharing = Sharing(comm, dt, xi.shape[1])
     return np.array([sharing.decide(k, xi[k]) for k in range(len(xi))], bool).reshape(len(xi), xi.shape[1])
+
+
+class NeighbourErrors:
+    """The neighbour errors held by a set of robots, one row per in-edge (vectorised over edges).
+
+    ``receivers``/``senders`` (0-based robot ids) are the in-edges of the robots ``robots``
+    (a ``range``), sorted by receiver then sender as in :class:`formation.scenario.Scenario`;
+    ``local`` is each edge's receiver as a row of that set. ``held`` ``(E, 4)`` is the newest
+    xi_j taken on each edge, ``has`` ``(E,)`` whether there is one yet, ``used`` ``(E,)`` the
+    frame last taken (-1: none).
+    """
+
+    def __init__(self, sc, robots: range):
+        lo, hi = np.searchsorted(sc.receivers, [robots.start, robots.stop])
+        self.receivers = sc.receivers[lo:hi]
+        self.senders = sc.senders[lo:hi]
+        self.local = self.receivers - robots.start
+        c = sc.comm
+        self.share_every, self.delay_frames, self.loss = c["share_every"], c["delay_frames"], c["loss"]
+        self.seed = sc.seed
+        n = len(self.receivers)
+        self.held = np.zeros((n, 4))
+        self.has = np.zeros(n, bool)
+        self.used = np.full(n, -1, np.int64)
+        self._every = np.ones(n, bool)
+
+    def take(self, edges: slice, s, xi, published=None):
+        """Take the messages of frame s on the edges ``edges`` (a slice) with values ``xi`` ``(n, 4)``.
+
+        ``published`` ``(n,)`` marks the edges whose sender published at s (None: all; the others
+        carried a hold marker and leave what is held). Each message is lost or kept by
+        :func:`lost`; returns the ``(n,)`` mask of those kept.
+        """
+        if self.loss <= 0:                          # nothing is lost: skip the draw
+            arrive = self._every[edges]
+        else:
+            arrive = ~lost(self.seed, self.receivers[edges], self.senders[edges], s, self.loss)
+        if published is not None:
+            arrive = published & arrive
+        if arrive.all():
+            self.held[edges] = xi
+            self.has[edges] = True
+        else:
+            held = self.held[edges]                 # a view: writes go to the table
+            held[arrive] = xi[arrive]
+            self.has[edges] |= arrive
+        self.used[edges] = s
+        return arrive
+
+
+class InProcessDelivery:
+    """The exchange inside one process (the reference): every robot's xi(k) is in memory.
+
+    Counts what the distributed runtime counts: messages and payload bytes published, and
+    per edge the messages and bytes delivered by the wanted frames (not lost); hold markers
+    (event trigger, lockstep) apart.
+    """
+
+    def __init__(self, table: NeighbourErrors, holds=False):
+        self.table = table
+        self.holds = holds
+        self.history = {}
+        self.last = -1
+        self.published_msgs = 0
+        self.published_bytes = 0
+        n = len(table.receivers)
+        self.link_msgs = np.zeros(n, np.int64)
+        self.link_bytes = np.zeros(n, np.int64)
+        self.hold_msgs = 0
+        self.hold_bytes = 0
+        self.link_hold_msgs = np.zeros(n, np.int64)
+        self.link_hold_bytes = np.zeros(n, np.int64)
+        self._sizes = {}                             # frame -> error message size (bytes)
+
+    def _size(self, k):
+        size = self._sizes.get(k)
+        if size is None:
+            size = self._sizes[k] = wire.error_size(RUN_ID_TEMPLATE, k)
+        return size
+
+    def deliver(self, k, xi, pub):
+        """Publish the rows ``pub`` ``(m,)`` of every robot's ``xi`` ``(m, 4)`` at frame k (the others
+        send a hold marker when ``holds``), then take what is wanted at frame k."""
+        t = self.table
+        n_pub = int(pub.sum())
+        if n_pub:
+            self.history[k] = (xi, pub)
+            self.published_msgs += n_pub
+            self.published_bytes += n_pub * self._size(k)
+        if self.holds and n_pub < len(pub):
+            self.history.setdefault(k, (xi, pub))
+            self.hold_msgs += len(pub) - n_pub
+            self.hold_bytes += (len(pub) - n_pub) * wire.hold_size(RUN_ID_TEMPLATE, k)
+        s = wanted_frame(k, t.share_every, t.delay_frames)
+        if s >= 0 and s != self.last and s in self.history:
+            self.last = s
+            sent, sent_pub = self.history[s]
+            on_edge = sent_pub[t.senders]
+            arrive = t.take(slice(None), s, sent[t.senders], on_edge)
+            self.link_msgs += arrive
+            self.link_bytes += arrive * self._size(s)
+            if self.holds:
+                marked = ~on_edge
+                self.link_hold_msgs += marked
+                self.link_hold_bytes += marked * wire.hold_size(RUN_ID_TEMPLATE, s)
+            for old in [f for f in self.history if f < s]:
+                del self.history[old]
+                self._sizes.pop(old, None)
+
+
+class WireDelivery:
+    """The exchange of one agent process: neighbour messages arrive one at a time.
+
+    :meth:`receive` buffers a message, an error or a hold marker (``xi`` None), or says why it is
+    refused; :meth:`take_wanted` (lockstep) takes the wanted frame's message from every edge once
+    all are in; :meth:`take_newest` (realtime) takes the newest error due on each edge. Counters
+    per edge: lockstep counts what the wanted frames delivered (as the reference does, whatever
+    else arrives before the run ends), realtime what arrived, less what was then lost; hold
+    markers apart.
+    """
+
+    def __init__(self, table: NeighbourErrors, realtime: bool, holds: bool):
+        self.table = table
+        self.realtime = realtime
+        self.holds = holds
+        self.edge_of = {int(j): e for e, j in enumerate(table.senders)}
+        n = len(table.senders)
+        self.buf = [{} for _ in range(n)]
+        self.link_msgs = [0] * n
+        self.link_bytes = [0] * n
+        self.hold_msgs = [0] * n
+        self.hold_bytes = [0] * n
+        self.lost_msgs = 0
+
+    def receive(self, j, k, xi, size, newest_k):
+        """Buffer neighbour j's xi of frame k (``size`` payload bytes; ``xi`` None: a hold marker);
+        returns a reject reason or None. ``newest_k``: the newest frame the robot itself is at."""
+        e = self.edge_of.get(j)
+        if e is None:
+            return "wrong robot"
+        if xi is None and not self.holds:
+            return "unexpected hold"     # only the event trigger in lockstep sends hold markers
+        t = self.table
+        if k <= t.used[e] or k in self.buf[e]:
+            return "stale"
+        if k > newest_k + t.delay_frames + t.share_every + HORIZON:
+            return "future"
+        self.buf[e][k] = (None if xi is None else np.asarray(xi, dtype=float), size)
+        if self.realtime:
+            self._count(e, xi is None, size, +1)     # realtime: delivered on arrival
+        return None
+
+    def _count(self, e, hold, size, sign):
+        if hold:
+            self.hold_msgs[e] += sign
+            self.hold_bytes[e] += sign * size
+        else:
+            self.link_msgs[e] += sign
+            self.link_bytes[e] += sign * size
+
+    def _take(self, e, s):
+        x, size = self.buf[e].pop(s)
+        for old in [f for f in self.buf[e] if f < s]:
+            del self.buf[e][old]
+        if x is None:                        # hold marker: j published nothing at s, keep what is held
+            self.table.used[e] = s
+            if not self.realtime:
+                self._count(e, True, size, +1)
+            return
+        if self.table.take(slice(e, e + 1), s, x[None, :])[0]:
+            if not self.realtime:
+                self._count(e, False, size, +1)
+        else:
+            self.lost_msgs += 1
+            if self.realtime:
+                self._count(e, False, size, -1)
+
+    def missing(self, k):
+        """Edges whose wanted message for frame k has not arrived yet (lockstep)."""
+        t = self.table
+        s = wanted_frame(k, t.share_every, t.delay_frames)
+        if s < 0:
+            return []
+        return [e for e in range(len(self.buf)) if t.used[e] < s and s not in self.buf[e]]
+
+    def take_wanted(self, k):
+        """Lockstep: take frame k's wanted message on every edge if all are in; returns whether ready."""
+        t = self.table
+        s = wanted_frame(k, t.share_every, t.delay_frames)
+        if s < 0:
+            return True
+        need = [e for e in range(len(self.buf)) if t.used[e] < s]
+        if any(s not in self.buf[e] for e in need):
+            return False
+        for e in need:
+            self._take(e, s)
+        return True
+
+    def take_newest(self, k):
+        """Realtime: on every edge take the newest buffered error published at or before k - d."""
+        limit = k - self.table.delay_frames
+        for e, buf in enumerate(self.buf):
+            ready = [f for f, (x, _size) in buf.items() if f <= limit and x is not None]
+            if ready:
+                self._take(e, max(ready))

@@ -319,5 +319,5 @@ class Channels:
 
 def json_metadata(obj) -> dict[str, str]:
     """MCAP metadata (string to string) for a JSON document: ``{"json": ...}``."""
-    from .results import _jsonable
-    return {"json": json.dumps(_jsonable(obj))}
+    from .results import jsonable
+    return {"json": json.dumps(jsonable(obj))}

@@ -9,7 +9,7 @@ frames per wall-clock second are sent (a realtime run at 30 Hz: every frame); ``
 ``/indicators`` once per second of experiment time; ``/events`` when they happen.
 
 Nothing is built while no client is subscribed to a channel (``has_sinks``), and the record
-never depends on this module: it only reads the :class:`formation.simulation.Record`.
+never depends on this module: it only reads the :class:`formation.record.Record`.
 Imported only when ``--foxglove`` is given.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``--mcap``: a run's record as ``OUT/run.mcap``, for Foxglove and other MCAP tools.
 
-Written after the run from the same :class:`formation.simulation.Record` and summary as
+Written after the run from the same :class:`formation.record.Record` and summary as
 ``record.npz`` and ``summary.json`` (:func:`formation.results.write_all` calls :func:`write`).
 Log times are experiment time, ``t_k = k dt`` in nanoseconds from the run's start. The channels
 are those of :mod:`formation.foxglove_view`; per frame k it writes, for every robot i,
@@ -20,7 +20,7 @@ from foxglove.mcap import MCAPWriteOptions
 
 from . import foxglove_view as fv
 from . import scenario
-from .simulation import Record
+from .record import Record
 
 FILENAME = "run.mcap"
 

@@ -3,7 +3,7 @@
 Every kind is a centre path ``c(t)`` plus a rigid, non-rotating formation
 offset per robot: ``r_i(t) = c(t) + (d_i, 0)`` with
 ``d_i = ((m+1)/2 - i) * spacing`` (m), so robot 1 is the right-most, robot m
-the left-most, and every ``|r_i - r_j|`` is constant (DESIGN section 5).
+the left-most, and every ``|r_i - r_j|`` is constant (docs/design.md, "References and topologies").
 Hence ``r'_i = c'`` (m/s) and ``r''_i = c''`` (m/s^2) for every robot.
 
 Kinds:
@@ -141,11 +141,13 @@ class Reference:
         rdd = np.broadcast_to(cdd, r.shape)
         return r, rd, rdd
 
-    def at_robot(self, t: float, i: int):
-        """``(r, r', r'')`` of robot i alone (0-based), each ``(1, 2)``: what one agent needs per frame,
-        without building the whole fleet's ``(m, 2)`` arrays (the same floats as a row of :meth:`at`)."""
+    def at_rows(self, t: float, rows: slice):
+        """``(r, r', r'')`` of the robots ``rows`` (a slice of 0-based ids): ``r`` ``(n, 2)``, and
+        ``r'``, ``r''`` ``(1, 2)``, the same for every robot (they broadcast against n rows). What a
+        robot brain needs per frame, without building the rest of the fleet (the same floats as
+        those rows of :meth:`at`)."""
         c, cd, cdd = self.path.at(t)
-        return self.offsets[i:i + 1] + c, cd[None, :], cdd[None, :]
+        return self.offsets[rows] + c, cd[None, :], cdd[None, :]
 
     def pose0(self) -> np.ndarray:
         """Reference poses ``(m, 3)`` at t = 0, heading along r'(0)."""

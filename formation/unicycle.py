@@ -6,7 +6,7 @@ The kinematics (paper eq. 1) are::
     x' = v cos(theta),  y' = v sin(theta),  theta' = omega
 
 With ``(v, omega)`` held over a frame of ``dt`` seconds the motion is an arc,
-integrated exactly (DESIGN section 3, step 5)::
+integrated exactly (docs/design.md, "The discrete loop", step 5)::
 
     theta+ = theta + omega dt
     x+     = x + (v / omega) (sin theta+ - sin theta)
@@ -88,5 +88,5 @@ def step(pose, v, omega, dt, wheel_speed_max=WHEEL_SPEED_MAX, axle_length=AXLE_L
 
     Returns ``(new_pose, v_effective, omega_effective)``.
     """
-    v_eff, w_eff = wheel_limits(v, omega, wheel_speed_max, axle_length)
-    return integrate(pose, v_eff, w_eff, dt), v_eff, w_eff
+    v_eff, omega_eff = wheel_limits(v, omega, wheel_speed_max, axle_length)
+    return integrate(pose, v_eff, omega_eff, dt), v_eff, omega_eff

@@ -26,7 +26,7 @@ import sys
 import time
 import uuid
 
-from formation import node, results, scenario, topology, wire
+from formation import config, node, report, results, scenario, sweep, sweep_rows, wire
 
 from . import health
 from .recorder import Recorder, percentiles
@@ -512,61 +512,50 @@ class Supervisor:
                      for w in needed if "ready" in self.replies.get(w, {})]
         processes.append(node.identity("supervisor", 0))
         lat_err = [x for s in agent_stats.values() for x in s.get("lat_err_ms", [])]
-        ind = health.null_empty(self.recorder.indicators(), self.recorder.have_cmd)
-        out = dict(ind)
-        out.update({
-            "frames": sc.frames,
-            "robots": sc.m,
-            "frame_period": sc.dt,
-            "mode": sc.cfg["experiment"]["mode"],
-            "run_id": self.run,
-            "error": error,
-            "topology": {"label": scenario.topology_label(sc.cfg), "edges": topology.edges(sc.A)},
-            "bandwidth": self.recorder.bandwidth(agent_stats),
-            "published_fraction": self.recorder.published_fraction(agent_stats),
-            "latency_ms": {"pose_to_command": percentiles(done.get("lat_cmd_ms")),
-                           "error_delivery": percentiles(lat_err)},
-            "rejected_messages": int(sum(rejected.values())),
-            "rejected_by_reason": rejected,
-            "rejected_by_process": by_who,
-            "lost_messages": int(sum(s.get("lost", 0) for s in agent_stats.values())),
-            "commands_not_as_applied": self.recorder.cmd_not_applied,
-            "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
-                                                  "perturbations_applied", "loop_wall_s") if k in done},
-            "truth": ("none: arena.source = \"ros2\", the poses are the robots' own localization"
-                      if not self.recorder.truth else "simulated lab"),
-            "bridge": done.get("bridge") if not self.recorder.truth else None,
-            "events": self.events,
-            "processes": processes,
-            "wall_time_s": wall,
-            "total_time_s": total,
-            "frames_per_s": sc.frames / wall if wall and not error else None,
-            "reliability": {"recovered_truth_frames": self.recovered_truth,
-                            "recovered_commands": self.recovered_cmds,
-                            "duplicates_dropped": self.duplicates + int(done.get("duplicates") or 0)
-                            + sum(int(s.get("duplicates") or 0) for s in agent_stats.values()),
-                            "resent_frames": done.get("resent_frames"),
-                            "superseded": int(done.get("superseded") or 0)
-                            + sum(int(s.get("superseded") or 0) for s in agent_stats.values()),
-                            "rejoined": sorted(i for i, s in agent_stats.items() if s.get("rejoined"))},
-            "config": sc.cfg,
-        })
+        self.recorder.count_agents(agent_stats)
+        out = self.recorder.summary(
+            mode=sc.cfg["experiment"]["mode"],
+            run_id=self.run,
+            error=error,
+            latency_ms={"pose_to_command": percentiles(done.get("lat_cmd_ms")),
+                        "error_delivery": percentiles(lat_err)},
+            rejected_messages=int(sum(rejected.values())),
+            rejected_by_reason=rejected,
+            rejected_by_process=by_who,
+            lost_messages=int(sum(s.get("lost", 0) for s in agent_stats.values())),
+            commands_not_as_applied=self.recorder.cmd_not_applied,
+            tracker={k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
+                                               "perturbations_applied", "loop_wall_s") if k in done},
+            events=self.events,
+            processes=processes,
+            wall_time_s=wall,
+            total_time_s=total,
+            frames_per_s=sc.frames / wall if wall and not error else None,
+            truth=("none: arena.source = \"ros2\", the poses are the robots' own localization"
+                   if not self.recorder.truth else "simulated lab"),
+            bridge=done.get("bridge") if not self.recorder.truth else None,
+            reliability={"recovered_truth_frames": self.recovered_truth,
+                         "recovered_commands": self.recovered_cmds,
+                         "duplicates_dropped": self.duplicates + int(done.get("duplicates") or 0)
+                         + sum(int(s.get("duplicates") or 0) for s in agent_stats.values()),
+                         "resent_frames": done.get("resent_frames"),
+                         "superseded": int(done.get("superseded") or 0)
+                         + sum(int(s.get("superseded") or 0) for s in agent_stats.values()),
+                         "rejoined": sorted(i for i, s in agent_stats.items() if s.get("rejoined"))},
+        )
+        out = health.null_empty(out, self.recorder.have_cmd)
         out["degraded"] = health.degraded(out, self.recorder.have_truth if self.recorder.truth else None)
         out["complete"] = bool(out["complete"]) and not out["degraded"]
         return out
 
 
 def main(args):
-    from formation import config as config_mod
-    from formation.cli import print_indicators
-
-    raw = config_mod.read_raw(args.config)
+    raw = config.read_raw(args.config)
     if "sweep" in raw:
-        from formation import sweep
         base, specs = sweep.load_sweep(args.config)
         fleet = base["experiment"]["fleet"]
     else:
-        cfg = config_mod.resolve(raw)
+        cfg = config.resolve(raw)
         fleet = cfg["experiment"]["fleet"]
     results.prepare_out(args.out)
     session = node.open_session(connect=args.connect, keys=getattr(args, "keys", None), name="supervisor")
@@ -588,13 +577,13 @@ def main(args):
             sup.log(f"run {cfg['experiment']['name']!r}: {scenario.frame_count(cfg)} frames, "
                     f"{cfg['trajectory']['robots']} robots, {cfg['experiment']['mode']}")
             summary = sup.run_config(cfg, args.out, wait_alive=args.wait)
-            print_indicators(summary)
-            _print_run_facts(summary)
+            report.print_indicators(summary)
+            report.print_run_facts(summary)
             if summary["error"]:
                 print(f"formation supervisor: run failed: {summary['error']}", file=sys.stderr)
                 return 1
             return 0
-        return run_sweep_specs(sup, base, specs, args.out, args.wait)
+        return run_sweep_specs(sup, specs, args.out, args.wait)
     except RunFailed as exc:
         print(f"formation supervisor: error: {exc}", file=sys.stderr)
         return 1
@@ -604,39 +593,19 @@ def main(args):
         session.close()
 
 
-def _print_run_facts(summary):
-    lat = summary["latency_ms"]
-    fps = summary.get("frames_per_s")
-    wall = summary["wall_time_s"]
-    print((f"wall {wall:.2f} s" if wall is not None else "not started") + (f", {fps:.0f} frames/s" if fps else "")
-          + f", rejected {summary['rejected_messages']} message(s)")
-    for name in ("pose_to_command", "error_delivery"):
-        p = lat.get(name)
-        if p:
-            print(f"latency {name.replace('_', ' ')}: p50 {p['p50']:.2f} ms, p90 {p['p90']:.2f} ms, "
-                  f"p99 {p['p99']:.2f} ms, max {p['max']:.2f} ms (n={p['n']})")
-    if summary.get("bridge"):
-        print(f"truth: {summary['truth']}")
-    for ev in summary.get("events") or []:
-        print(f"event: {ev['event']}")
-
-
-def run_sweep_specs(sup, base, specs, out_dir, wait):
-    from formation import sweep
-    rows, dirs = [], []
-    bar = sweep.ProgressBar(len(specs))
+def run_sweep_specs(sup, specs, out_dir, wait):
+    """Every spec of a sweep on the live system, then the sweep's rows, outputs and table."""
+    rows, dirs = [], sweep.run_dirs(out_dir, specs)
+    bar = report.ProgressBar(len(specs))
     failed = 0
-    for n, spec in enumerate(specs):
-        d = os.path.join(out_dir, "runs", spec.name)
+    for n, (spec, d) in enumerate(zip(specs, dirs)):
         summary = sup.run_config(spec.cfg, d, wait_alive=wait)
         if summary["error"]:
             failed += 1
             sup.log(f"run {spec.name} failed: {summary['error']}")
-        rows.append(sweep.row(spec, summary))
-        dirs.append(d)
+        rows.append(sweep_rows.row(spec, summary))
         bar.update(n + 1, spec.name)
     bar.close()
-    sweep.write_outputs(out_dir, rows, dirs)
-    print(sweep.format_table(rows))
+    sweep_rows.write_outputs(out_dir, rows, dirs)
+    print(report.format_table(rows))
     return 1 if failed else 0
-

@@ -6,17 +6,16 @@ each agent's command message fills the pose it used and its published xi_i(k)
 two differ the tracker's stands, and the difference is counted). References come from the
 scenario. Missing entries (a lost robot in realtime) stay NaN and are left out
 of the indicators, which are then computed over the frames present and marked
-incomplete.
+incomplete. ``formation reference`` records through the same object, all robots
+at once.
 """
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
-from formation import indicators, results
+from formation import results
+from formation.record import Record
 from formation.scenario import Scenario
-from formation.simulation import Record
 
 
 def percentiles(samples) -> dict | None:
@@ -29,6 +28,8 @@ def percentiles(samples) -> dict | None:
 
 
 class Recorder:
+    """The :class:`~formation.record.Record` of one run, filled as truth and commands arrive."""
+
     def __init__(self, sc: Scenario):
         self.sc = sc
         #: with arena.source = "ros2" there is no truth: pose_true stays NaN, frames count by command
@@ -37,14 +38,15 @@ class Recorder:
         self.rec = Record.empty(l, m)
         self.rec.t[:] = np.arange(l) * sc.dt
         for k in range(l):
-            self.rec.ref[k] = sc.reference.at(k * sc.dt)[0]
+            self.rec.ref[k] = sc.reference.at_rows(k * sc.dt, slice(None))[0]
         self.have_truth = np.zeros(l, bool)
         self.have_cmd = np.zeros((l, m), bool)
         self.have_applied = np.zeros((l, m), bool)
         self.cmd_not_applied = 0            # command messages that differ from what the tracker applied
 
     def on_truth(self, k, q, z, ok, cmd=None, applied=None):
-        """Frame k's poses, and ``cmd`` (2m list) where ``applied`` (m list): what the bodies got."""
+        """Frame k's true poses ``q`` (``(m, 3)`` or 3m numbers) and camera validity ``ok``, and ``cmd``
+        (2m list) where ``applied`` (m list): what the bodies got."""
         if k >= self.sc.frames:
             return "stale"
         if self.have_truth[k]:
@@ -67,17 +69,20 @@ class Recorder:
             return "cmd not as applied"
         return None
 
-    def on_cmd(self, i, k, v, w, p, x):
+    def on_cmd(self, i, k, v, omega, p, x):
+        """Command ``(v, omega)`` of frame k, with the pose used and xi(k), of robot i (0-based) or,
+        with arrays, of the robots ``i`` (a slice)."""
         if k >= self.sc.frames:
             return "stale"
-        if self.have_cmd[k, i]:
+        if self.have_cmd[k, i].any():            # i: one robot, or a slice of rows (the reference)
             return "duplicate"
         r = self.rec
         why = None
-        if not self.have_applied[k, i]:
-            r.cmd[k, i] = (v, w)
-            r.zeta[k, i] = v
-        elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != w:
+        if not self.have_applied[k, i].any():      # (the reference records a slice of rows: none applied)
+            r.cmd[k, i, 0] = v
+            r.cmd[k, i, 1] = omega
+            r.zeta[k, i] = v                    # v = zeta (the compensator's state at frame k)
+        elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != omega:
             self.cmd_not_applied += 1
             why = "cmd not as applied"
         r.pose_meas[k, i] = p
@@ -92,51 +97,39 @@ class Recorder:
         """Frames recorded so far (for progress): by truth, or by any command when there is none."""
         return int(self.have_truth.sum() if self.truth else self.have_cmd.any(axis=1).sum())
 
-    def indicators(self) -> dict:
-        """P_ind, P_form, P_total over the frames present (all l frames when complete)."""
-        r, sc = self.rec, self.sc
-        e = sc.cfg["experiment"]
-        if self.have_cmd.all():
-            pind, per_robot = indicators.p_ind(r.xi)
-            pform, per_pair = indicators.p_form(r.ref, r.pose_meas[:, :, :2])
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)      # robots with no frame at all
-                per_robot = np.sqrt(np.nanmean(np.sum(r.xi ** 2, axis=2), axis=0))
-            rows = self.have_cmd.all(axis=1)
-            if rows.any():
-                _, per_pair = indicators.p_form(r.ref[rows], r.pose_meas[rows][:, :, :2])
-            else:
-                per_pair = np.full(sc.m * (sc.m - 1) // 2, np.nan)
-            pind, pform = float(np.nansum(per_robot)), float(np.nansum(per_pair))
-        return {"P_ind": pind, "P_form": pform,
-                "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
-                "per_robot": [float(x) for x in per_robot],
-                "per_pair": results.per_pair_terms(sc.m, per_pair),
-                "missing_frames": {str(i + 1): int((~self.have_cmd[:, i]).sum()) for i in range(sc.m)
-                                   if not self.have_cmd[:, i].all()},
-                "complete": self.complete()}
+    def count_exchange(self, published_msgs, published_bytes, link_msgs, link_bytes, published_frames,
+                       holds=(0, 0, None, None)):
+        """The error exchange's counters: published in all, delivered per edge (``(E,)``), the frames
+        each robot published at (``(m,)``), and ``holds`` = (sent msgs, sent bytes, delivered msgs
+        (E,), delivered bytes (E,)) of the event trigger's hold markers."""
+        r, E = self.rec, len(self.sc.receivers)
+        r.published_msgs, r.published_bytes = int(published_msgs), int(published_bytes)
+        r.link_msgs, r.link_bytes = np.asarray(link_msgs, np.int64), np.asarray(link_bytes, np.int64)
+        r.published_frames = np.asarray(published_frames, np.int64)
+        h_msgs, h_bytes, h_link_msgs, h_link_bytes = holds
+        r.hold_msgs, r.hold_bytes = int(h_msgs), int(h_bytes)
+        r.link_hold_msgs = np.zeros(E, np.int64) if h_link_msgs is None else np.asarray(h_link_msgs, np.int64)
+        r.link_hold_bytes = np.zeros(E, np.int64) if h_link_bytes is None else np.asarray(h_link_bytes, np.int64)
 
-    def bandwidth(self, agent_stats: dict) -> dict:
-        """From the agents' own counters: published by each, delivered per link at the receivers."""
+    def count_agents(self, agent_stats: dict):
+        """:meth:`count_exchange` from the agents' own counters (``{robot id: stats message}``)."""
         sc = self.sc
-        pub_msgs = sum(s.get("published_msgs", 0) for s in agent_stats.values())
-        pub_bytes = sum(s.get("published_bytes", 0) for s in agent_stats.values())
         per_link = {}
         for rid, s in agent_stats.items():
             for j, msgs, nbytes in s.get("links", []):
                 per_link[(rid - 1, j - 1)] = (msgs, nbytes)
-        msgs = [per_link.get((i, j), (0, 0))[0] for i, j in zip(sc.receivers, sc.senders)]
-        nbytes = [per_link.get((i, j), (0, 0))[1] for i, j in zip(sc.receivers, sc.senders)]
+        got = [per_link.get((i, j), (0, 0)) for i, j in zip(sc.receivers, sc.senders)]
         holds = {(rid - 1, j - 1): (n, b) for rid, s in agent_stats.items() for j, n, b in s.get("hold_links", [])}
-        hold = (sum(s.get("hold_msgs", 0) for s in agent_stats.values()),
-                sum(s.get("hold_bytes", 0) for s in agent_stats.values()),
-                [holds.get((i, j), (0, 0))[0] for i, j in zip(sc.receivers, sc.senders)],
-                [holds.get((i, j), (0, 0))[1] for i, j in zip(sc.receivers, sc.senders)])
-        return results.bandwidth(sc, pub_msgs, pub_bytes, msgs, nbytes, hold)
+        held = [holds.get((i, j), (0, 0)) for i, j in zip(sc.receivers, sc.senders)]
+        # a robot without counters counts as publishing nothing
+        frames = [agent_stats.get(i + 1, {}).get("published_msgs", 0) for i in range(sc.m)]
+        self.count_exchange(sum(s.get("published_msgs", 0) for s in agent_stats.values()),
+                            sum(s.get("published_bytes", 0) for s in agent_stats.values()),
+                            [g[0] for g in got], [g[1] for g in got], frames,
+                            (sum(s.get("hold_msgs", 0) for s in agent_stats.values()),
+                             sum(s.get("hold_bytes", 0) for s in agent_stats.values()),
+                             [h[0] for h in held], [h[1] for h in held]))
 
-    def published_fraction(self, agent_stats: dict) -> dict:
-        """Frames at which each robot published its error, from the agents' counters (a robot
-        without counters counts as publishing nothing), over the run's frames."""
-        n = [agent_stats.get(i + 1, {}).get("published_msgs", 0) for i in range(self.sc.m)]
-        return results.published_fraction(n, self.sc.frames)
+    def summary(self, **extra) -> dict:
+        """:func:`formation.results.summarize` of what was recorded (``extra`` added as given)."""
+        return results.summarize(self.rec, self.sc, present=self.have_cmd, complete=self.complete(), **extra)

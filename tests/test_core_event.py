@@ -71,7 +71,26 @@ def _two_robot_exchange(loss, seed, delay, mode="lockstep"):
                     "trajectory": {"robots": 2}, "topology": {"edges": ["1->2", "2->1"]},
                     "communication": {"trigger": "event", "event_c0": C0, "event_c1": C1, "event_alpha": ALPHA,
                                       "delay_frames": delay, "loss": loss}})
-    return simulation.ErrorExchange(scenario.build(cfg))
+    return _InMemory(scenario.build(cfg))
+
+
+class _InMemory:
+    """The reference's exchange for the whole fleet, as formation.simulation drives it: the brain's
+    neighbour table and sharing decisions, delivered in memory (formation.exchange)."""
+
+    def __init__(self, sc):
+        self.table = exchange.NeighbourErrors(sc, range(sc.m))
+        self.sharing = exchange.Sharing(sc.comm, sc.dt, sc.m)
+        self.delivery = exchange.InProcessDelivery(
+            self.table, holds=self.sharing.holds(sc.cfg["experiment"]["mode"] == "lockstep"))
+        self.recv, self.send = self.table.receivers, self.table.senders
+
+    def update(self, k, xi):
+        self.delivery.deliver(k, xi, self.sharing.decide(k, xi))
+        return self.table.held, self.table.has
+
+    def __getattr__(self, name):            # the counters
+        return getattr(self.delivery, name)
 
 
 def test_held_values_with_delay_and_loss_hand_table():

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from formation import plots, sweep
+from formation import plots, reference, report, sweep, sweep_rows
 from formation.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,17 +72,17 @@ def test_comm_event_experiment_runs_and_draws_the_pareto_figures(tmp_path):
     raw["sweep"]["comm"] = [{"share_every": 1}, {"share_every": 5}, {"trigger": "event", "event_c0": 0.002},
                             {"trigger": "event", "event_c0": 0.01}]
     _, specs = sweep.expand(raw)
-    summaries = sweep.run_sweep_reference(specs, tmp_path, figures=False)
-    rows = [sweep.row(s, summ) for s, summ in zip(specs, summaries)]
+    summaries = reference.run_sweep(specs, tmp_path, figures=False)
+    rows = [sweep_rows.row(s, summ) for s, summ in zip(specs, summaries)]
     assert [r["trigger"] for r in rows] == ["periodic", "periodic", "event", "event"]
     assert rows[0]["published_fraction"] == 1.0 and rows[1]["published_fraction"] == pytest.approx(18 / 90)
     # a higher threshold sends less
     assert 0 < rows[3]["published_fraction"] < rows[2]["published_fraction"] < 1
-    written = sweep.write_outputs(tmp_path, rows, sweep.run_dirs(tmp_path, specs))
+    written = sweep_rows.write_outputs(tmp_path, rows, sweep.run_dirs(tmp_path, specs))
     names = {Path(p).name for p in written}
     assert {"pareto-event-msgs.png", "pareto-event-bytes.png", "tradeoff-share.png"} <= names
     assert all(Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in written if p.endswith(".png"))
-    table = sweep.format_table(rows)
+    table = report.format_table(rows)
     assert "sent %" in table and "hold B/s" in table and "event_c0" in table
-    assert "sent %" not in sweep.format_table(rows[:2])
+    assert "sent %" not in report.format_table(rows[:2])
     assert plots.pareto_figures is not None

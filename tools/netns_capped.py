@@ -40,7 +40,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import netns_lab  # noqa: E402
 import netns_report  # noqa: E402
-from netns_report import AGENTS, HOSTS, PORT, RunError, _check_alive, _tail, _wait_listening  # noqa: E402
+from netns_report import AGENTS, HOSTS, PORT, RunError, _tail, _wait_listening  # noqa: E402
 
 #: case name -> (topology preset, [communication] keys)
 CASES = {

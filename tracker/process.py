@@ -262,7 +262,7 @@ class Tracker:
         m = sc.m
         lat = []
         cmd = np.zeros((m, 2))
-        v, w = cmd[:, 0], cmd[:, 1]
+        v, omega = cmd[:, 0], cmd[:, 1]
         have = np.zeros(m, bool)
         get = self.inbox.get
         t_start = time.perf_counter()
@@ -299,7 +299,7 @@ class Tracker:
                 c = self.decode_cmd(ev[2])
                 if c is None:
                     continue
-                i, kc, vi, wi = c
+                i, kc, v_i, omega_i = c
                 if have[i] and kc == k or kc == k - 1:
                     self.duplicates += 1             # a repeat (answer to a re-sent pose)
                     continue
@@ -309,12 +309,12 @@ class Tracker:
                 t_resend = time.perf_counter() + RESEND_AFTER
                 self.keep_cmd(ev[2])
                 have[i] = True
-                v[i], w[i] = vi, wi
+                v[i], omega[i] = v_i, omega_i
                 n += 1
                 if len(lat) < SAMPLES_MAX:
                     lat.append(1000.0 * (time.perf_counter() - t_pub))
             self.publish_truth(k, q, z, ok, cmd, have)
-            lab.step(v, w)
+            lab.step(v, omega)
         wall = time.perf_counter() - t_start
         return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "loop_wall_s": wall}
 
@@ -337,16 +337,16 @@ class Tracker:
             c = self.decode_cmd(ev[2])
             if c is None:
                 return
-            i, kc, vi, wi = c
+            i, kc, v_i, omega_i = c
             if kc > last_k or kc <= applied_k[i]:
                 self.reject("stale")
                 return
             applied_k[i] = kc
-            lab.command(i, vi, wi, now - t0)
+            lab.command(i, v_i, omega_i, now - t0)
             self.keep_cmd(ev[2])
             if kc == last_k:
                 got[i] = True
-                cmd[i] = vi, wi
+                cmd[i] = v_i, omega_i
             sent = t_pub.get(kc)
             if sent is not None and len(lat) < SAMPLES_MAX:
                 lat.append(1000.0 * (now - sent))
