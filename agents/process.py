@@ -19,6 +19,8 @@ from __future__ import annotations
 import time
 from collections import deque
 
+import numpy as np
+
 from formation import config, controller, node, scenario, wire
 from formation.config import ConfigError
 
@@ -249,7 +251,8 @@ class Agent:
         if self.first_frame is None:
             self.first_frame = k
             if self.rejoined:                 # joining late: the compensator starts from the reference speed now
-                b.zeta = controller.initial_zeta(b.sc.reference.at_robot(k * b.sc.dt, b.i)[1])
+                rd = b.sc.reference.at_rows(k * b.sc.dt, b.rows)[1]
+                b.zeta = controller.initial_zeta(np.broadcast_to(rd, (1, 2)))
         self.t_activity = time.monotonic()
         outputs, why = b.on_pose(k, p, ok)
         if why:
@@ -261,7 +264,7 @@ class Agent:
         run, (k, xi, ts), size = value
         if b is None or run != self.run:
             return
-        if k <= b.used[j] or k in b.buf[j]:
+        if b.wire.seen(j, k):
             self.duplicates += 1                # a re-sent one (lockstep), or a repeat
             return
         # the newest frame this robot can use: lockstep the one it works on; realtime its newest pose,

@@ -316,6 +316,11 @@ class WireDelivery:
             self._count(e, xi is None, size, +1)     # realtime: delivered on arrival
         return None
 
+    def seen(self, j, k) -> bool:
+        """Whether neighbour j's message of frame k was already taken or is buffered (a repeat)."""
+        e = self.edge_of.get(j)
+        return e is not None and (k <= self.table.used[e] or k in self.buf[e])
+
     def _count(self, e, hold, size, sign):
         if hold:
             self.hold_msgs[e] += sign
