@@ -15,7 +15,8 @@ import numpy as np
 def p_ind(xi):
     """``(P_ind, per_robot)`` from ``xi`` ``(l, m, 4)``; per_robot is ``(m,)``."""
     xi = np.asarray(xi, dtype=float)
-    per_robot = np.sqrt(np.mean(np.sum(xi * xi, axis=2), axis=0))
+    l = xi.shape[0]
+    per_robot = np.sqrt(np.einsum("kic,kic->i", xi, xi) / l) if l else np.full(xi.shape[1], np.nan)
     return float(per_robot.sum()), per_robot
 
 
@@ -44,8 +45,18 @@ def _rigid_distances(ref_pos):
     return pair_distances(ref_pos[:1])[0]
 
 
-def p_form(ref_pos, meas_pos, chunk_elements=1 << 16):
+#: above this many pair distances (l * m(m-1)/2) P_form runs in the compiled kernel of
+#: :mod:`formation.pform_kernel` (numba, both cores); below it, in numpy (no compile, no import).
+KERNEL_MIN_WORK = 20_000_000
+
+
+def p_form(ref_pos, meas_pos, chunk_elements=1 << 16, kernel=None):
     """``(P_form, per_pair)`` from references and measured positions, each ``(l, m, 2)``.
+
+    ``kernel``: None picks the compiled kernel for large work (``KERNEL_MIN_WORK``) when numba
+    is installed, True/False forces it on/off. Both give the same result to ~1e-14 relative
+    (summation order); one run always takes one path, so a distributed run and the reference
+    on the same arrays agree to the bit.
 
     ``per_pair`` is ``(P,)``, ``P = m(m-1)/2``, pairs in ``np.triu_indices`` order. The work is
     ``O(l m^2)``; it is done row by row of the pair triangle (robot i against robots j > i) over
@@ -61,8 +72,15 @@ def p_form(ref_pos, meas_pos, chunk_elements=1 << 16):
     if pairs == 0 or l == 0:
         per_pair = np.sqrt(acc / l) if l else np.full(pairs, np.nan)
         return float(per_pair.sum()), per_pair
-    row_start = np.concatenate([[0], np.cumsum(np.arange(m - 1, 0, -1))])
     rigid = _rigid_distances(ref_pos)
+    if kernel is None:
+        kernel = l * pairs >= KERNEL_MIN_WORK and _have_kernel()
+    if kernel:
+        from . import pform_kernel
+        acc = pform_kernel.sum_squared_deltas(ref_pos, meas_pos, rigid)
+        per_pair = np.sqrt(acc / l)
+        return float(per_pair.sum()), per_pair
+    row_start = np.concatenate([[0], np.cumsum(np.arange(m - 1, 0, -1))])
     block = max(1, min(l, int(chunk_elements) // (m - 1)))
     b_dx, b_dy = np.empty((m - 1, block)), np.empty((m - 1, block))
     b_ref = np.empty((m - 1, block)) if rigid is None else b_dx
@@ -98,6 +116,14 @@ def p_form(ref_pos, meas_pos, chunk_elements=1 << 16):
             acc[s:s + n] += dx.sum(axis=1)
     per_pair = np.sqrt(acc / l)
     return float(per_pair.sum()), per_pair
+
+
+def _have_kernel() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def p_total(pind, pform, mu_ind=1.0, mu_form=1.0):
