@@ -54,6 +54,13 @@ def _required(p, flag, env, type=str, help=""):
                    help=f"{help} [{env}]")
 
 
+def _observe(p):
+    """--mcap and --foxglove (formation.mcap_record, formation.live: imported only when given)."""
+    p.add_argument("--mcap", action="store_true", help="also write run.mcap next to each run's record")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", default=None,
+                   help="serve the run live over the Foxglove WebSocket protocol (host default 127.0.0.1)")
+
+
 def cmd_router(args):
     from . import node
     return node.run_router(args.listen, args.connect)
@@ -79,6 +86,13 @@ def cmd_supervisor(args):
 def cmd_perturb(args):
     from formation.supervisor.inject import main
     return main(args)
+
+
+def cmd_monitor(args):
+    from . import monitor
+    if args.window <= 0 or args.interval <= 0:
+        raise SystemExit("formation monitor: error: --window and --interval must be > 0")
+    return monitor.main(args)
 
 
 def cmd_run(args):
@@ -110,6 +124,7 @@ def add_parsers(sub):
     _connect(s)
     s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
                    help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")
+    _observe(s)
     s.set_defaults(func=cmd_supervisor)
 
     q = sub.add_parser("perturb", help="move a robot during a live run (realtime experiments)")
@@ -124,7 +139,17 @@ def add_parsers(sub):
                    help="experiment time (s) from which it applies; default 0 = the next frame")
     q.set_defaults(func=cmd_perturb)
 
+    o = sub.add_parser("monitor", help="live rates, bytes, latency p50/p99 and liveness of every key (passive)")
+    _connect(o)
+    _fleet(o)
+    o.add_argument("--once", action="store_true", help="print one snapshot after one window and exit")
+    o.add_argument("--json", action="store_true", help="print JSON (one document per snapshot)")
+    o.add_argument("--window", type=float, default=2.0, help="seconds of wall clock the rates cover (default 2)")
+    o.add_argument("--interval", type=float, default=1.0, help="seconds between redraws (default 1)")
+    o.set_defaults(func=cmd_monitor)
+
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
     _required(n, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
     _required(n, "--out", "FORMATION_OUT", help="output folder")
+    _observe(n)
     n.set_defaults(func=cmd_run)
