@@ -144,11 +144,8 @@ def p_form(ref_pos, meas_pos, present=None, chunk_elements=1 << 16, kernel=None)
 
 
 def _have_kernel() -> bool:
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    import importlib.util
+    return importlib.util.find_spec("numba") is not None
 
 
 def p_total(pind, pform, mu_ind=1.0, mu_form=1.0):
