@@ -21,8 +21,13 @@ COMMAND_TIMEOUT = 0.5
 
 def perturbations_from(items, sc: Scenario):
     """Perturbation objects from the config form ``{t, robot, offset|pose}``, validated as the
-    config's ``[[perturbation]]`` is (a ConfigError names the entry at fault)."""
-    return scenario.perturbations(config.perturbations(items, sc.m), sc.dt)
+    config's ``[[perturbation]]`` is (a ConfigError names the entry at fault), and due within the run."""
+    checked = config.perturbations(items, sc.m)
+    end = sc.frames * sc.dt
+    for n, p in enumerate(checked):
+        if p["t"] > end:
+            raise config.ConfigError(f"perturbation[{n}].t: {p['t']!r} s is after the run ends ({end:g} s)")
+    return scenario.perturbations(checked, sc.dt)
 
 
 class Lab:
