@@ -83,7 +83,7 @@ def test_config_rejects_perturbations_after_the_run_and_absurd_offsets():
     sc = scenario.build(resolved({"experiment": {"duration": 2.0}}))
     with pytest.raises(ValueError, match="after the run ends"):
         perturbations_from([{"t": 1e308, "robot": 1, "offset": [0.0, 0.1, 0.0]}], sc)
-    with pytest.raises(ValueError, match="three numbers"):
+    with pytest.raises(ValueError, match=r"perturbation\[0\]\.offset\[0\]: 1e\+306 is beyond 10000"):
         perturbations_from([{"t": 0.5, "robot": 1, "offset": [1e306, 0.1, 0.0]}], sc)
     assert config.MAX_POSITION == 1e4
 
