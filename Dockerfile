@@ -9,17 +9,27 @@
 # Every flag can also come from its environment variable (FORMATION_LISTEN, FORMATION_CONNECT,
 # FORMATION_FLEET, FORMATION_ID, FORMATION_CONFIG, FORMATION_OUT); a flag wins over its variable.
 # Results go to the /results volume. See docs/deployment.md and docker-compose.yml.
-FROM python:3.11-slim
+#
+# The base image is a build argument. The default is the official Python image (needs a registry);
+# without one, `make base-image` builds formation-base:local from Debian's packages (with a wheelhouse,
+# so the `pip install` below needs no network either):
+#   docker build --build-arg BASE_IMAGE=formation-base:local -t formation:local .
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    MPLBACKEND=Agg
+    MPLBACKEND=Agg \
+    OPENBLAS_NUM_THREADS=1 \
+    PATH=/opt/formation/bin:$PATH
 
-# The project (what .dockerignore lets through), installed as a regular package.
+# The project (what .dockerignore lets through), installed as a regular package into its own virtual
+# environment (the same on either base: Debian's python3 refuses system-wide pip installs).
 COPY . /src
-RUN pip install /src \
+RUN python3 -m venv /opt/formation \
+ && /opt/formation/bin/pip install /src \
  && mkdir -p /app \
  && cp -r /src/experiments /app/experiments \
  && rm -rf /src

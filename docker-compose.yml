@@ -22,13 +22,32 @@
 # FORMATION_FLEET (the key namespace of the tracker and agents) is taken from the shell or an .env file,
 # default "scenario1"; it must equal the [experiment] fleet of the config the supervisor runs.
 # Only the router's port is published (7447/tcp), so agents on other machines can join the same router.
+#
+# Base image: FORMATION_BASE_IMAGE (shell or .env), default the official python:3.11-slim (needs a
+# registry). Without one: `make base-image`, then
+#   FORMATION_BASE_IMAGE=formation-base:local docker compose up --build --abort-on-container-exit --exit-code-from supervisor
+# (here the Compose tool is the `docker-compose` command: same flags). FORMATION_IMAGE names the built
+# image (default formation:local). `make compose-test` runs exactly this under a unique project name.
+#
+# Health: every service's healthcheck asks Zenoh, not a port (python -m formation.health ROLE): the
+# router completes a Zenoh handshake as a router; the tracker's and each agent's liveliness token
+# answers through the router; the supervisor's config queryable replies. Memory limits sit above the
+# peak memory measured by `make compose-test` (see docs/deployment.md). The long-lived roles restart
+# on failure (a crashed agent comes back and declares itself alive again).
+
+
+x-build: &build
+  context: .
+  args:
+    BASE_IMAGE: ${FORMATION_BASE_IMAGE:-python:3.11-slim}
 
 x-formation: &formation
-  image: formation:local
-  build: .
+  image: ${FORMATION_IMAGE:-formation:local}
+  build: *build
   init: true                      # PID 1 forwards SIGTERM, so `down`/abort stop the roles promptly
-  restart: "no"
+  restart: on-failure
   stop_grace_period: 10s
+  mem_limit: 256m
   depends_on:
     router:
       condition: service_healthy
@@ -37,21 +56,28 @@ x-client-env: &client-env          # tracker and agents
   FORMATION_CONNECT: tcp/router:7447
   FORMATION_FLEET: ${FORMATION_FLEET:-scenario1}   # must equal [experiment] fleet of the supervisor's config
 
+x-health: &health                  # the role's liveliness token answers through the router
+  interval: 10s
+  timeout: 8s
+  retries: 3
+  start_period: 5s
+
 services:
   router:
-    image: formation:local
-    build: .
+    image: ${FORMATION_IMAGE:-formation:local}
+    build: *build
     init: true
-    restart: "no"
+    restart: on-failure
+    mem_limit: 256m
     command: ["router", "--listen", "tcp/0.0.0.0:7447"]
     environment:
       FORMATION_LISTEN: tcp/0.0.0.0:7447
     ports:
-      - "7447:7447/tcp"
+      - "${FORMATION_ROUTER_PUBLISH:-7447}:7447/tcp"   # host side: FORMATION_ROUTER_PUBLISH, e.g. 127.0.0.1:17447
     healthcheck:
-      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"]
+      test: ["CMD", "python", "-m", "formation.health", "router"]
       interval: 2s
-      timeout: 3s
+      timeout: 5s
       retries: 15
       start_period: 2s
 
@@ -60,6 +86,9 @@ services:
     command: ["tracker", "--connect", "tcp/router:7447"]
     environment:
       <<: *client-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "formation.health", "tracker"]
 
   agent1:
     <<: *formation
@@ -67,6 +96,9 @@ services:
     environment:
       <<: *client-env
       FORMATION_ID: "1"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "formation.health", "agent"]
 
   agent2:
     <<: *formation
@@ -74,6 +106,9 @@ services:
     environment:
       <<: *client-env
       FORMATION_ID: "2"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "formation.health", "agent"]
 
   agent3:
     <<: *formation
@@ -81,6 +116,9 @@ services:
     environment:
       <<: *client-env
       FORMATION_ID: "3"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "formation.health", "agent"]
 
   agent4:
     <<: *formation
@@ -88,15 +126,23 @@ services:
     environment:
       <<: *client-env
       FORMATION_ID: "4"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "formation.health", "agent"]
 
   supervisor:
     <<: *formation
+    restart: "no"                 # it exits when the experiment is done (1 if a run failed)
+    mem_limit: 512m               # it keeps the record and draws the figures
     command: ["supervisor", "--config", "experiments/scenario1.toml",
               "--connect", "tcp/router:7447", "--out", "/results/scenario1"]
     environment:                  # the supervisor's fleet is the one in its config file
       FORMATION_CONNECT: tcp/router:7447
       FORMATION_CONFIG: experiments/scenario1.toml
       FORMATION_OUT: /results/scenario1
+    healthcheck:                  # its config queryable replies through the router
+      <<: *health
+      test: ["CMD", "python", "-m", "formation.health", "supervisor"]
     volumes:
       - ./experiments:/app/experiments:ro
       - results:/results
