@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test demo clean
+.PHONY: install test demo clean base-image compose-test
 
 install: $(STAMP)
 
@@ -18,8 +18,24 @@ $(STAMP): pyproject.toml
 # Small matrices everywhere: one BLAS thread avoids oversubscribing the 2 cores.
 export OPENBLAS_NUM_THREADS ?= 1
 
+# The suite includes tests/test_compose_live.py: with a reachable Docker engine it builds the image
+# (on formation-base:local, see base-image) and runs the compose stack and its fault tests; without one
+# it is skipped with one line.
 test: install
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+# formation-base:local from Debian packages only (debootstrap of this machine's release, apt source from
+# this machine's apt configuration, a wheelhouse made here), for an engine without a registry.
+# Cached: when the image with the same inputs exists, this does nothing.
+base-image: install
+	$(BIN)/python tools/base_image.py
+
+# docker-compose.yml run for real (the documented `up --build --abort-on-container-exit
+# --exit-code-from supervisor`, unique project name, always `down -v`), then the container fault tests.
+# It makes formation-base:local itself (as base-image does) unless FORMATION_BASE_IMAGE names another base;
+# without a reachable engine it is skipped with one line.
+compose-test: install
+	$(BIN)/python -m pytest -q tests/test_compose_live.py $(PYTEST_ARGS)
 
 # The paper's two scenarios on the distributed system (router, tracker, 4 agents, supervisor),
 # then the communication trade-off; tables on stdout, figures and records under results/.

@@ -283,6 +283,7 @@ class Supervisor:
                      for w in needed if "ready" in self.replies.get(w, {})]
         processes.append(node.identity("supervisor", 0))
         lat_err = [x for s in agent_stats.values() for x in s.get("lat_err_ms", [])]
+        self.events += watchdog_events(done)
         ind = self.recorder.indicators()
         out = dict(ind)
         out.update({
@@ -310,6 +311,21 @@ class Supervisor:
             "config": sc.cfg,
         })
         return out
+
+
+def watchdog_events(done):
+    """The tracker's watchdog stops and restarts (realtime) as summary events, in experiment time."""
+    out = []
+    for e in done.get("watchdog_events") or []:
+        try:
+            t, robot, what = float(e["t"]), int(e["robot"]), e["event"]
+        except (KeyError, TypeError, ValueError):
+            continue
+        text = ("stopped by the watchdog (no fresh command)" if what == "stopped"
+                else "moving again (commands resumed)" if what == "moving" else None)
+        if text:
+            out.append({"wall_s": None, "t": t, "event": f"robot {robot} {text} at t = {t:.2f} s"})
+    return out
 
 
 def main(args):

@@ -279,7 +279,11 @@ def test_compose_command_is_real_cli_invocation(compose, name, monkeypatch):
 def test_dockerfile_entrypoint_cmd_user_volume(monkeypatch):
     ins = _dockerfile()
     kws = [k for k, _ in ins]
-    assert kws[0] == "FROM" and re.match(r"python:3\.11(\.\d+)?-slim", ins[0][1]), f"base image: {ins[0]}"
+    # the base image is a build argument whose default is the official image (users with internet)
+    assert kws[:2] == ["ARG", "FROM"], f"the Dockerfile starts with ARG BASE_IMAGE=..., FROM ${{BASE_IMAGE}}: {ins[:2]}"
+    name, _, default = ins[0][1].partition("=")
+    assert name == "BASE_IMAGE" and re.fullmatch(r"python:3\.11(\.\d+)?-slim", default), f"base image: {ins[0]}"
+    assert ins[1][1] in ("${BASE_IMAGE}", "$BASE_IMAGE"), f"FROM must use the build argument: {ins[1]}"
     assert any(k == "RUN" and re.search(r"pip install (\S*/src|\.)(\s|$)", a) for k, a in ins), \
         "the image must `pip install` the project itself"
     entry = [a for k, a in ins if k == "ENTRYPOINT"]
@@ -314,6 +318,24 @@ def test_compose_uses_the_dockerfile_image(compose):
         assert "entrypoint" not in svc, f"{name}: must keep the image's ENTRYPOINT `formation`"
     images = {svc.get("image") for svc in compose["services"].values()}
     assert len(images) == 1 and None not in images, f"one image for every role, got {images}"
+
+
+def test_compose_base_image_health_and_limits(compose):
+    """FORMATION_BASE_IMAGE reaches the build (default: the official image); every service has a
+    Zenoh healthcheck for its own role and a memory limit; the long-lived roles restart on failure."""
+    for name, svc in compose["services"].items():
+        args = (svc.get("build") or {}).get("args") or {}
+        if isinstance(args, list):
+            args = dict(a.split("=", 1) for a in args)
+        assert args.get("BASE_IMAGE") == "python:3.11-slim", f"{name}: build args {args}"
+        test = (svc.get("healthcheck") or {}).get("test")
+        assert test and list(test)[:4] == ["CMD", "python", "-m", "formation.health"], f"{name}: healthcheck {test}"
+        assert list(test)[4] == ROLES[name], f"{name}: its healthcheck probes {test[4]!r}, not its role"
+        assert svc.get("mem_limit"), f"{name}: no memory limit"
+        want = "no" if name == "supervisor" else "on-failure"
+        assert str(svc.get("restart")) == want, f"{name}: restart {svc.get('restart')!r}, want {want!r}"
+    text = COMPOSE.read_text()
+    assert "${FORMATION_BASE_IMAGE:-python:3.11-slim}" in text
 
 
 def test_dockerignore_keeps_what_the_build_needs():

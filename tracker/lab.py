@@ -58,6 +58,8 @@ class Lab:
         self.t_robot = np.zeros(sc.m)      # experiment time each robot is integrated to
         self.t_cmd = np.zeros(sc.m)        # experiment time of each robot's last command
         self.watchdog_stops = 0
+        self.watchdog_events = []          # {"t", "robot", "event": "stopped" | "moving"}, experiment time
+        self.stopped = np.zeros(sc.m, bool)
 
     def frame(self, k):
         """Apply perturbations due at frame k, then measure: ``(q copy, z, valid)``."""
@@ -83,6 +85,9 @@ class Lab:
         """Realtime: robot i's command arrives at experiment time t (s)."""
         self._integrate(np.array([i]), t)
         self.v[i], self.w[i], self.t_cmd[i] = v, w, t
+        if self.stopped[i]:
+            self.stopped[i] = False
+            self.watchdog_events.append({"t": round(float(t), 4), "robot": i + 1, "event": "moving"})
 
     def advance(self, t):
         """Realtime: integrate every robot up to t; stop robots whose command is stale."""
@@ -90,5 +95,8 @@ class Lab:
         self._integrate(np.arange(self.sc.m), t)
         if np.any(stale):
             self.watchdog_stops += int(stale.sum())
+            self.stopped |= stale
+            self.watchdog_events += [{"t": round(float(t), 4), "robot": int(i) + 1, "event": "stopped"}
+                                     for i in np.flatnonzero(stale)]
             self.v[stale] = 0.0
             self.w[stale] = 0.0

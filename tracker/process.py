@@ -237,6 +237,7 @@ class Tracker:
         missing_cmds += int(m - got.sum())
         return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "late_frames": late,
                 "missing_cmds": missing_cmds, "watchdog_stops": lab.watchdog_stops,
+                "watchdog_events": lab.watchdog_events,
                 "loop_wall_s": time.perf_counter() - t0}
 
     def run_frames(self):
