@@ -17,7 +17,9 @@ image instead.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
+import sys
 import threading
 import time
 
@@ -167,13 +169,14 @@ services:
 class FaultRun:
     """A stack whose supervisor runs one experiment (FAULT_CONFIG), with a host-side observer."""
 
-    def __init__(self, base, label, mode="realtime", duration=14.0):
+    def __init__(self, base, label, mode="realtime", duration=14.0, observe=True):
         self.cfg_dir = share_dir("formation-faults-cfg-")
         self.cfg_text = FAULT_CONFIG.format(duration=duration, mode=mode)
         (self.cfg_dir / "faults.toml").write_text(self.cfg_text)
         (self.cfg_dir / "faults.toml").chmod(0o644)
         self.stack = Stack(TOOL, base, label, override=_override(self.cfg_dir), fleet=FLEET)
         self.observer = None
+        self.observe = observe
         self.events = []
 
     def __enter__(self):
@@ -181,7 +184,8 @@ class FaultRun:
         try:
             st.compose("up", "-d", "--build", *LONG_LIVED, timeout=600)
             st.wait_healthy(LONG_LIVED)        # the healthchecks: every role alive on Zenoh
-            self.observer = Observer(st, FLEET)
+            if self.observe:
+                self.observer = Observer(st, FLEET)
             st.compose("up", "-d", "--no-deps", "supervisor", timeout=300)
         except BaseException:
             self.__exit__()
@@ -194,7 +198,7 @@ class FaultRun:
 
     def finish(self, timeout=120):
         code = self.stack.wait_exit("supervisor", timeout)
-        self.events = self.observer.stop()
+        self.events = self.observer.stop() if self.observer else []
         summary = json.loads(self.stack.read("/results/faults/summary.json"))
         return code, summary
 
@@ -271,11 +275,12 @@ def test_docker_kill_agent_stops_its_body_and_the_others_finish(killed_agent):
     summary = d["summary"]
     assert summary["frames"] == int(round(14.0 / DT))
     assert summary["tracker"]["frames_done"] == summary["frames"], summary["tracker"]
-    # the body of the killed robot stops within 0.5 s (watchdog, + one frame to see it)
+    # the body of the killed robot stops within 0.5 s (watchdog; one frame period of slack for the
+    # realtime loop's jitter and the delivery of the frame that shows it)
     t_stop = _stop_time(truth, 2, d["t_kill"], d["t_start"])
     assert t_stop is not None, "robot 2's body never stopped after its agent was killed"
     TIMINGS["kill_to_body_stopped_s"] = round(t_stop - d["t_kill"], 3)
-    assert t_stop - d["t_kill"] <= 0.5 + 2 * DT, f"robot 2 stopped {t_stop - d['t_kill']:.3f} s after the kill"
+    assert t_stop - d["t_kill"] <= 0.5 + DT, f"robot 2 stopped {t_stop - d['t_kill']:.3f} s after the kill"
     # it had been moving under its agent until the kill
     before = _moving_share(truth, [2], d["t_kill"] - 2.0, d["t_kill"])
     assert before[2] > 0.9, before
@@ -308,3 +313,187 @@ def test_docker_start_agent_rejoins_within_1s(killed_agent):
     truth = _truth(ev)
     after = _moving_share(truth, [2], resumed[0] + 0.2, truth[-1][0])
     assert after[2] > 0.9, f"robot 2 does not move again under its agent: {after}"
+
+
+# ---------------------------------------------------------------- network cut
+def _record(stack, name="faults"):
+    import io
+    with np.load(io.BytesIO(stack.read(f"/results/{name}/record.npz"))) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _frame_at(truth, t):
+    """The frame the tracker published last before host time t."""
+    ks = [k for tt, k, _q in truth if tt <= t]
+    return max(ks) if ks else 0
+
+
+def test_network_disconnect_agent_3s_stops_it_others_keep_formation_then_rejoins(base):
+    with FaultRun(base, "cut") as run:
+        run.wait_frame(90)
+        cid = run.stack.container("agent3")
+        t_cut = time.time()
+        sh(["docker", "network", "disconnect", run.stack.network, cid])
+        time.sleep(max(0.0, t_cut + 3.0 - time.time()))
+        t_back = time.time()
+        sh(["docker", "network", "connect", run.stack.network, cid])
+        code, summary = run.finish()
+        rec = _record(run.stack)
+        logs = run.stack.logs()
+    ev = run.events
+    truth = _truth(ev)
+    assert code == 0 and summary["error"] is None, (summary["error"], logs)
+    assert summary["tracker"]["frames_done"] == summary["frames"]
+    # the cut robot is stopped by the watchdog within 0.5 s (slack: one frame period, as above)
+    t_stop = _stop_time(truth, 3, t_cut, t_back)
+    assert t_stop is not None, "robot 3 kept moving while its agent was cut off"
+    TIMINGS["cut_to_body_stopped_s"] = round(t_stop - t_cut, 3)
+    assert t_stop - t_cut <= 0.5 + DT, f"robot 3 stopped {t_stop - t_cut:.3f} s after the cut"
+    # the others keep formation: commanded and moving all along, formation errors among them small
+    during = _moving_share(truth, [1, 2, 4], t_cut, t_back)
+    assert all(v > 0.9 for v in during.values()), during
+    k0, k1 = _frame_at(truth, t_cut), _frame_at(truth, t_back)
+    pos, ref = rec["pose_true"][:, :, :2], rec["ref"][:, :, :2]
+    err = pos - ref                                   # tracking error of each robot, (frames, m, 2)
+    worst = 0.0
+    for a, b in ((0, 1), (0, 3), (1, 3)):             # robots 1, 2, 4: (p_i - p_j) - (r_i - r_j)
+        worst = max(worst, float(np.abs(err[k0:k1 + 1, a] - err[k0:k1 + 1, b]).max()))
+    cut3 = float(np.linalg.norm(err[k1, 2]))
+    TIMINGS["cut_formation_error_others_m"] = round(worst, 4)
+    TIMINGS["cut_robot3_tracking_error_m"] = round(cut3, 4)
+    assert worst < 0.02, f"robots 1, 2, 4 lost formation during the cut: {worst:.4f} m"
+    assert cut3 > 0.1, f"robot 3 was not stopped (tracking error {cut3:.3f} m at the reconnect)"
+    # then it rejoins: commands resume and its body follows its reference again
+    resumed = [t for t in _cmd_times(ev, 3) if t > t_back]
+    assert resumed, f"robot 3 got no command after the reconnect:\n{logs}"
+    TIMINGS["reconnect_to_commands_s"] = round(resumed[0] - t_back, 3)
+    assert resumed[0] - t_back <= 3.0, f"commands resumed {resumed[0] - t_back:.2f} s after the reconnect"
+    after = _moving_share(truth, [3], resumed[0] + 0.2, truth[-1][0])
+    assert after[3] > 0.9, after
+    # the summary's events say all of it: robot 3 stopped by the watchdog, then moving again
+    texts = [e["event"] for e in summary["events"]]
+    assert any("robot 3 stopped by the watchdog" in t for t in texts), texts
+    assert any("robot 3 moving again" in t for t in texts), texts
+    t_stop_exp = [e["t"] for e in summary["events"] if e["event"].startswith("robot 3 stopped")][0]
+    t_move_exp = [e["t"] for e in summary["events"] if e["event"].startswith("robot 3 moving")][0]
+    assert 2.0 < t_move_exp - t_stop_exp < 3.0 + 3.0, (t_stop_exp, t_move_exp)
+
+
+# ---------------------------------------------------------------- router restart (lockstep)
+def _resume_missing():
+    """None when the roles resume a run by themselves after the router comes back; else what is missing."""
+    src = (ROOT / "tracker" / "process.py").read_text() + (ROOT / "supervisor" / "process.py").read_text()
+    if "LOCKSTEP_TIMEOUT" in src and "resend" not in (ROOT / "tracker" / "process.py").read_text().lower():
+        return ("resuming after a router restart is missing: the tracker does not resend a lockstep frame "
+                "whose commands were lost with the router, and the supervisor fails a lockstep run that "
+                "loses a liveliness token (issue 8)")
+    return None
+
+
+def _router_up(stack):
+    p = subprocess.run([sys.executable, "-m", "formation.health", "router", "--timeout", "1"],
+                       env={**os.environ, "FORMATION_LISTEN": stack.endpoint}, capture_output=True, timeout=20,
+                       cwd=ROOT)
+    return p.returncode == 0
+
+
+def test_docker_restart_router_lockstep_resumes_within_1s_and_is_bit_identical(base, tmp_path):
+    missing = _resume_missing()
+    if missing:
+        pytest.skip(missing)
+    with FaultRun(base, "rtr", mode="lockstep", duration=60.0) as run:
+        run.wait_frame(300)
+        k_before = _frame_at(_truth(run.observer.events()), time.time())
+        sh(["docker", "restart", "--time", "1", run.stack.container("router")])
+        t_end = time.monotonic() + 30
+        while not _router_up(run.stack):
+            assert time.monotonic() < t_end, "the router did not come back within 30 s"
+            time.sleep(0.05)
+        t_return = time.time()
+        code, summary = run.finish(timeout=300)
+        cfg = run.cfg_dir / "faults.toml"
+        ref_out = tmp_path / "ref"
+        sh([sys.executable, "-m", "formation.cli", "reference", "--config", cfg, "--out", ref_out, "--no-figures"],
+           cwd=ROOT, timeout=300)
+    truth = _truth(run.events)
+    later = [t for t, k, _q in truth if t > t_return and k > k_before]
+    assert later, "no frame after the router came back"
+    TIMINGS["router_return_to_frames_s"] = round(later[0] - t_return, 3)
+    assert later[0] - t_return <= 1.0, f"frames resumed {later[0] - t_return:.3f} s after the router's return"
+    assert code == 0 and summary["error"] is None, summary["error"]
+    want = json.loads((ref_out / "summary.json").read_text())
+    for key in ("P_ind", "P_form", "P_total", "per_robot"):
+        assert summary[key] == want[key], f"{key}: compose {summary[key]!r}, reference {want[key]!r}"
+
+
+# ---------------------------------------------------------------- no keys, no say
+def _security_missing():
+    p = subprocess.run([sys.executable, "-m", "formation.cli", "keys", "--help"], capture_output=True, text=True,
+                       timeout=60, cwd=ROOT)
+    if p.returncode != 0:
+        return ("`formation keys` is missing (issue 9: keys, mutual TLS, router access control), so the compose "
+                "stack is not secure by default yet")
+    return None
+
+
+ATTACKER = r"""
+import json, sys, time, zenoh, msgpack
+fleet = sys.argv[1]
+report = {"connected": [], "published": 0, "run_ids": []}
+t_end = time.time() + float(sys.argv[2])
+while time.time() < t_end:
+    for ep in ("tcp/router:7447", "tls/router:7447", "quic/router:7447"):
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        conf.insert_json5("connect/timeout_ms", "1000")
+        conf.insert_json5("connect/exit_on_failure", "true")
+        try:
+            s = zenoh.open(conf)
+        except Exception:
+            continue
+        if ep not in report["connected"]:
+            report["connected"].append(ep)
+        root = f"formation/{fleet}"
+        runs = []
+        for r in s.get(f"{root}/config", timeout=1.0):
+            if r.ok is not None:
+                try:
+                    runs.append(msgpack.unpackb(r.ok.payload.to_bytes())["r"])
+                except Exception:
+                    pass
+        report["run_ids"] = sorted(set(report["run_ids"]) | set(runs))
+        for run in runs or ["x"]:
+            for key, msg in ((f"{root}/run", {"r": run, "op": "abort", "why": "forged"}),
+                             (f"{root}/perturb", {"r": run, "op": "perturb", "seq": "f0",
+                                                 "list": [{"t": 0.0, "robot": 1, "offset": [0.5, 0.0, 0.0]}]})):
+                s.put(key, msgpack.packb(msg))
+                report["published"] += 1
+        s.close()
+    time.sleep(0.2)
+print(json.dumps(report))
+"""
+
+
+def test_container_without_keys_cannot_publish_anything_accepted(base, tmp_path):
+    missing = _security_missing()
+    if missing:
+        pytest.skip(missing)
+    with FaultRun(base, "nokey", mode="lockstep", duration=60.0, observe=False) as run:
+        attacker = subprocess.Popen(["docker", "run", "--rm", "--network", run.stack.network, "--entrypoint", "python",
+                                     IMAGE, "-c", ATTACKER, FLEET, "25"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True)
+        out, err = attacker.communicate(timeout=120)
+        code, summary = run.finish(timeout=300)
+        cfg = run.cfg_dir / "faults.toml"
+        ref_out = tmp_path / "ref"
+        sh([sys.executable, "-m", "formation.cli", "reference", "--config", cfg, "--out", ref_out, "--no-figures"],
+           cwd=ROOT, timeout=300)
+    report = json.loads(out.strip().splitlines()[-1])
+    assert code == 0 and summary["error"] is None, (summary["error"], report)
+    assert summary["tracker"].get("perturbations_applied") in ([], None), summary["tracker"]
+    want = json.loads((ref_out / "summary.json").read_text())
+    for key in ("P_ind", "P_form", "P_total", "per_robot"):
+        assert summary[key] == want[key], f"{key} changed under a key-less container: {report}"
+    assert not report["run_ids"], f"a key-less container read the run in progress: {report}"

@@ -14,7 +14,8 @@ from formation import unicycle
 from formation.camera import Camera
 from formation.scenario import Perturbation, Scenario, first_frame_at_or_after
 
-#: realtime: a robot whose last command is older than this (s) is stopped.
+#: realtime: a robot is stopped no later than this (s) after its last command arrived: at the last
+#: frame before its command would be older than this (frames are checked once per frame period).
 COMMAND_TIMEOUT = 0.5
 
 
@@ -91,7 +92,7 @@ class Lab:
 
     def advance(self, t):
         """Realtime: integrate every robot up to t; stop robots whose command is stale."""
-        stale = (t - self.t_cmd > COMMAND_TIMEOUT) & ((self.v != 0) | (self.w != 0))
+        stale = (t + self.sc.dt - self.t_cmd > COMMAND_TIMEOUT) & ((self.v != 0) | (self.w != 0))
         self._integrate(np.arange(self.sc.m), t)
         if np.any(stale):
             self.watchdog_stops += int(stale.sum())
