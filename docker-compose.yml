@@ -47,7 +47,7 @@ x-formation: &formation
   init: true                      # PID 1 forwards SIGTERM, so `down`/abort stop the roles promptly
   restart: on-failure
   stop_grace_period: 10s
-  mem_limit: 256m
+  mem_limit: 128m
   depends_on:
     router:
       condition: service_healthy
@@ -68,7 +68,7 @@ services:
     build: *build
     init: true
     restart: on-failure
-    mem_limit: 256m
+    mem_limit: 128m
     command: ["router", "--listen", "tcp/0.0.0.0:7447"]
     environment:
       FORMATION_LISTEN: tcp/0.0.0.0:7447
@@ -133,7 +133,7 @@ services:
   supervisor:
     <<: *formation
     restart: "no"                 # it exits when the experiment is done (1 if a run failed)
-    mem_limit: 512m               # it keeps the record and draws the figures
+    mem_limit: 384m               # it keeps the record and draws the figures
     command: ["supervisor", "--config", "experiments/scenario1.toml",
               "--connect", "tcp/router:7447", "--out", "/results/scenario1"]
     environment:                  # the supervisor's fleet is the one in its config file

@@ -125,7 +125,7 @@ class Stack:
 
     def containers(self):
         """{service: full container id} of the running containers of this project."""
-        p = sh(["docker", "ps", "-q", "--no-trunc", "--filter", f"label=com.docker.compose.project={self.project}",
+        p = sh(["docker", "ps", "--no-trunc", "--filter", f"label=com.docker.compose.project={self.project}",
                 "--format", '{{.ID}} {{.Label "com.docker.compose.service"}}'])
         return {s: i for i, s in (line.split() for line in p.stdout.splitlines() if line.strip())}
 

@@ -79,17 +79,26 @@ def test_compose_up_scenario1_equals_reference(base, tmp_path):
         out = []
         reader = threading.Thread(target=lambda: out.extend(proc.stdout), daemon=True)
         reader.start()
-        t_end = time.monotonic() + 900
-        while proc.poll() is None:
-            assert time.monotonic() < t_end, "docker compose up did not end within 900 s"
-            sampler.sample()
-            for service, cid in st.containers().items():
-                if service not in limits:
-                    limits[service] = int(sh(["docker", "inspect", "--format", "{{.HostConfig.Memory}}", cid],
-                                             check=False).stdout.strip() or 0)
-                if service in LONG_LIVED and service not in healthy and st.health(service) == "healthy":
-                    healthy.add(service)
-            time.sleep(0.5)
+        try:
+            t_end = time.monotonic() + 900
+            while proc.poll() is None:
+                assert time.monotonic() < t_end, "docker compose up did not end within 900 s"
+                sampler.sample()
+                for service, cid in st.containers().items():
+                    if service not in limits:
+                        limits[service] = int(sh(["docker", "inspect", "--format", "{{.HostConfig.Memory}}", cid],
+                                                 check=False).stdout.strip() or 0)
+                    if service in LONG_LIVED and service not in healthy and st.health(service) == "healthy":
+                        healthy.add(service)
+                time.sleep(0.5)
+        finally:
+            if proc.poll() is None:           # a failed check: stop `up` before `down` removes the project
+                proc.terminate()
+                try:
+                    proc.wait(60)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
         reader.join(10)
         TIMINGS["compose_up_scenario1_s"] = round(time.monotonic() - t0, 1)
         log = "".join(out)
@@ -150,6 +159,10 @@ length_x = 1.0
 length_y = 0.5
 corner_radius = 0.25
 spacing = 0.1
+
+[[initial]]                 # robot 1 starts off its reference: the coupling has work to do
+robot = 1
+offset = [-0.06, 0.04, 0.0]
 """
 
 
@@ -244,10 +257,10 @@ def _moving_share(truth, robots, t_from, t_to):
 
 def _rejoin_missing():
     """None when an agent started during a run joins it; else the missing capability (one line)."""
-    src = (ROOT / "agents" / "process.py").read_text()
-    if "config_key" not in src:
-        return ("rejoin is missing: a (re)started agent does not ask the supervisor's config queryable "
-                "for the run in progress (issue 8), so `docker start` cannot rejoin yet")
+    from formation.agents import process as agent_process
+    if not hasattr(agent_process.Agent, "rejoin"):
+        return ("rejoin is missing (issue 8): a (re)started agent does not join the run in progress "
+                "(no Agent.rejoin asking the supervisor's config queryable), so `docker start` cannot rejoin yet")
     return None
 
 
@@ -259,13 +272,15 @@ def killed_agent(base):
         cid = run.stack.container("agent2")
         t_kill = time.time()
         sh(["docker", "kill", cid])
+        t_kill_done = time.time()
         run.observer.wait_for(lambda e: e["ev"] == "alive" and e["key"].endswith("/agent/2") and not e["up"],
                               10, "agent 2's liveliness token to go")
         time.sleep(max(0.0, t_kill + 3.0 - time.time()))
         t_start = time.time()
         sh(["docker", "start", cid])
         code, summary = run.finish()
-        return {"code": code, "summary": summary, "events": run.events, "t_kill": t_kill, "t_start": t_start,
+        return {"code": code, "summary": summary, "events": run.events, "t_kill": t_kill, "t_kill_done": t_kill_done,
+                "t_start": t_start,
                 "logs": run.stack.logs()}
 
 
@@ -275,12 +290,15 @@ def test_docker_kill_agent_stops_its_body_and_the_others_finish(killed_agent):
     summary = d["summary"]
     assert summary["frames"] == int(round(14.0 / DT))
     assert summary["tracker"]["frames_done"] == summary["frames"], summary["tracker"]
-    # the body of the killed robot stops within 0.5 s (watchdog; one frame period of slack for the
-    # realtime loop's jitter and the delivery of the frame that shows it)
-    t_stop = _stop_time(truth, 2, d["t_kill"], d["t_start"])
+    # the body of the killed robot stops within 0.5 s of its agent's last command (watchdog; one frame
+    # period of slack for the realtime loop's jitter and the delivery of the frame that shows it)
+    last = [t for t in _cmd_times(d["events"], 2) if t < d["t_start"]][-1]
+    assert last <= d["t_kill_done"], "robot 2 still sent commands after `docker kill` returned"
+    t_stop = _stop_time(truth, 2, last, d["t_start"])
     assert t_stop is not None, "robot 2's body never stopped after its agent was killed"
-    TIMINGS["kill_to_body_stopped_s"] = round(t_stop - d["t_kill"], 3)
-    assert t_stop - d["t_kill"] <= 0.5 + DT, f"robot 2 stopped {t_stop - d['t_kill']:.3f} s after the kill"
+    TIMINGS["kill_last_command_to_body_stopped_s"] = round(t_stop - last, 3)
+    TIMINGS["kill_call_to_body_stopped_s"] = round(t_stop - d["t_kill"], 3)
+    assert t_stop - last <= 0.5 + DT, f"robot 2 stopped {t_stop - last:.3f} s after its last command"
     # it had been moving under its agent until the kill
     before = _moving_share(truth, [2], d["t_kill"] - 2.0, d["t_kill"])
     assert before[2] > 0.9, before
@@ -334,6 +352,7 @@ def test_network_disconnect_agent_3s_stops_it_others_keep_formation_then_rejoins
         cid = run.stack.container("agent3")
         t_cut = time.time()
         sh(["docker", "network", "disconnect", run.stack.network, cid])
+        t_cut_done = time.time()
         time.sleep(max(0.0, t_cut + 3.0 - time.time()))
         t_back = time.time()
         sh(["docker", "network", "connect", run.stack.network, cid])
@@ -344,24 +363,29 @@ def test_network_disconnect_agent_3s_stops_it_others_keep_formation_then_rejoins
     truth = _truth(ev)
     assert code == 0 and summary["error"] is None, (summary["error"], logs)
     assert summary["tracker"]["frames_done"] == summary["frames"]
-    # the cut robot is stopped by the watchdog within 0.5 s (slack: one frame period, as above)
-    t_stop = _stop_time(truth, 3, t_cut, t_back)
+    # the cut robot is stopped by the watchdog within 0.5 s of its last command (slack as above)
+    last = [t for t in _cmd_times(ev, 3) if t < t_back][-1]
+    assert t_cut - 0.5 <= last <= t_cut_done + 0.1, (t_cut, last, t_cut_done)
+    t_stop = _stop_time(truth, 3, last, t_back)
     assert t_stop is not None, "robot 3 kept moving while its agent was cut off"
-    TIMINGS["cut_to_body_stopped_s"] = round(t_stop - t_cut, 3)
-    assert t_stop - t_cut <= 0.5 + DT, f"robot 3 stopped {t_stop - t_cut:.3f} s after the cut"
+    TIMINGS["cut_last_command_to_body_stopped_s"] = round(t_stop - last, 3)
+    TIMINGS["cut_call_to_body_stopped_s"] = round(t_stop - t_cut, 3)
+    assert t_stop - last <= 0.5 + DT, f"robot 3 stopped {t_stop - last:.3f} s after its last command"
     # the others keep formation: commanded and moving all along, formation errors among them small
     during = _moving_share(truth, [1, 2, 4], t_cut, t_back)
     assert all(v > 0.9 for v in during.values()), during
     k0, k1 = _frame_at(truth, t_cut), _frame_at(truth, t_back)
     pos, ref = rec["pose_true"][:, :, :2], rec["ref"][:, :, :2]
     err = pos - ref                                   # tracking error of each robot, (frames, m, 2)
-    worst = 0.0
-    for a, b in ((0, 1), (0, 3), (1, 3)):             # robots 1, 2, 4: (p_i - p_j) - (r_i - r_j)
-        worst = max(worst, float(np.abs(err[k0:k1 + 1, a] - err[k0:k1 + 1, b]).max()))
+    def formation_error(k):                          # robots 1, 2, 4: max |(p_i - p_j) - (r_i - r_j)|
+        return max(float(np.linalg.norm(err[k, a] - err[k, b])) for a, b in ((0, 1), (0, 3), (1, 3)))
+    worst = max(formation_error(k) for k in range(k0, k1 + 1))
+    start = formation_error(k0)
     cut3 = float(np.linalg.norm(err[k1, 2]))
-    TIMINGS["cut_formation_error_others_m"] = round(worst, 4)
+    TIMINGS["cut_formation_error_others_m"] = [round(start, 5), round(worst, 5), round(formation_error(k1), 5)]
     TIMINGS["cut_robot3_tracking_error_m"] = round(cut3, 4)
-    assert worst < 0.02, f"robots 1, 2, 4 lost formation during the cut: {worst:.4f} m"
+    assert start > 0.0 and worst <= start + 1e-3 and worst < 0.02, \
+        f"robots 1, 2, 4 lost formation during the cut: {start:.4f} m at the cut, worst {worst:.4f} m"
     assert cut3 > 0.1, f"robot 3 was not stopped (tracking error {cut3:.3f} m at the reconnect)"
     # then it rejoins: commands resume and its body follows its reference again
     resumed = [t for t in _cmd_times(ev, 3) if t > t_back]
@@ -382,11 +406,11 @@ def test_network_disconnect_agent_3s_stops_it_others_keep_formation_then_rejoins
 # ---------------------------------------------------------------- router restart (lockstep)
 def _resume_missing():
     """None when the roles resume a run by themselves after the router comes back; else what is missing."""
-    src = (ROOT / "tracker" / "process.py").read_text() + (ROOT / "supervisor" / "process.py").read_text()
-    if "LOCKSTEP_TIMEOUT" in src and "resend" not in (ROOT / "tracker" / "process.py").read_text().lower():
-        return ("resuming after a router restart is missing: the tracker does not resend a lockstep frame "
-                "whose commands were lost with the router, and the supervisor fails a lockstep run that "
-                "loses a liveliness token (issue 8)")
+    from formation.tracker import process as tracker_process
+    if not hasattr(tracker_process, "RESEND_AFTER"):
+        return ("resuming after a router restart is missing (issue 8): the tracker does not resend a lockstep "
+                "frame whose commands were lost with the router (no tracker RESEND_AFTER), so a router restart "
+                "ends a lockstep run")
     return None
 
 
