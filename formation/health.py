@@ -14,6 +14,10 @@ asks:
   the process is up, on the fleet, and reachable through the router the others use.
 * ``supervisor``: its configuration queryable ``formation/<fleet>/config`` (fleet from its config
   file) replies through the router.
+
+With ``FORMATION_KEYS`` (a keys folder of ``formation keys``) the probe speaks mutual TLS like the
+roles, as the ``supervisor`` identity: the router's access control lets only that identity make
+liveliness and config queries.
 """
 from __future__ import annotations
 
@@ -30,10 +34,14 @@ def _endpoints(var, default):
     return [e.strip() for e in v.split(",") if e.strip()] if v else [default]
 
 
+PROBE_IDENTITY = "supervisor"
+
+
 def _client(connect, timeout):
     """A client session that gives up after ``timeout`` s (the roles' own sessions retry forever)."""
     import zenoh
-    conf = node.config("client", connect=connect)
+    keys = os.environ.get("FORMATION_KEYS") or None
+    conf = node.config("client", connect=connect, **({"keys": keys, "name": PROBE_IDENTITY} if keys else {}))
     conf.insert_json5("connect/timeout_ms", json.dumps(int(timeout * 1000)))
     conf.insert_json5("connect/exit_on_failure", "true")
     return zenoh.open(conf)

@@ -1,6 +1,6 @@
 """A passive Zenoh client for the container fault tests: logs what crosses the router, with host time.
 
-    python tests/compose_observer.py --connect tcp/127.0.0.1:PORT --fleet NAME --out events.jsonl
+    python tests/compose_observer.py --connect tcp/127.0.0.1:PORT --fleet NAME --out events.jsonl [--keys DIR]
 
 Runs in its own process (no test process opens a Zenoh session and then forks). One JSON line per
 event, ``t`` = host ``time.time()`` at arrival:
@@ -35,12 +35,14 @@ def main():
     ap.add_argument("--connect", required=True)
     ap.add_argument("--fleet", required=True)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--keys", default=None, help="keys folder: connect over mutual TLS as the supervisor identity")
     args = ap.parse_args()
     q = queue.SimpleQueue()
     stop = []
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: (stop.append(1), q.put(None)))
-    session = zenoh.open(node.config("client", connect=[args.connect]))
+    extra = {"keys": args.keys, "name": "supervisor"} if args.keys else {}
+    session = zenoh.open(node.config("client", connect=[args.connect], **extra))
     root = wire.root(args.fleet)
     alive = zenoh.SampleKind.PUT
 

@@ -95,7 +95,10 @@ class Stack:
         self.tool = tool
         self.project = f"fci{label}{os.getpid()}{secrets.token_hex(3)}".lower()
         self.port = launch.free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        # secure by default: a `keys` service makes the keys into a volume and the roles speak TLS
+        self.secure = "\n  keys:" in COMPOSE_FILE.read_text()
+        self.endpoint = f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
+        self.host_keys = None
         self.files = [COMPOSE_FILE]
         self.tmp = share_dir(f"{self.project}-")
         if override:
@@ -155,6 +158,27 @@ class Stack:
         assert p.returncode == 0, f"cannot read {path} from {self.volume}: {p.stderr.decode()[-500:]}"
         return p.stdout
 
+    def keys(self):
+        """The stack's keys folder copied out of its volume to the host (for the host-side observer)."""
+        if not self.secure:
+            return None
+        if self.host_keys is None:
+            p = subprocess.run(["docker", "run", "--rm", "--network", "none", "-v", f"{self.project}_keys:/keys:ro",
+                                "--entrypoint", "tar", IMAGE, "-C", "/keys", "-c", "."], capture_output=True, timeout=60)
+            assert p.returncode == 0, f"cannot read the keys volume: {p.stderr.decode()[-500:]}"
+            d = self.tmp / "keys"
+            d.mkdir(mode=0o700)
+            subprocess.run(["tar", "-x", "-C", str(d)], input=p.stdout, check=True, timeout=60)
+            self.host_keys = d
+        return self.host_keys
+
+    def host_env(self):
+        """Environment for a host-side probe of this stack (python -m formation.health ...)."""
+        env = {k: v for k, v in os.environ.items() if not k.startswith("FORMATION_")}
+        if self.secure:
+            env["FORMATION_KEYS"] = str(self.keys())
+        return env
+
     def logs(self, tail=40):
         p = self.compose("logs", "--no-color", "--tail", str(tail), check=False, timeout=60)
         return p.stdout[-8000:]
@@ -175,8 +199,10 @@ class Observer:
 
     def __init__(self, stack: Stack, fleet):
         self.path = stack.tmp / "observer.jsonl"
+        keys = stack.keys()
         self.proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "compose_observer.py"),
-                                      "--connect", stack.endpoint, "--fleet", fleet, "--out", str(self.path)],
+                                      "--connect", stack.endpoint, "--fleet", fleet, "--out", str(self.path),
+                                      *(["--keys", str(keys)] if keys else [])],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
         self.wait_for(lambda e: e["ev"] == "ready", 30, "the observer to connect")
 

@@ -17,7 +17,6 @@ image instead.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import threading
@@ -73,8 +72,12 @@ def test_compose_up_scenario1_equals_reference(base, tmp_path):
         sampler = MemorySampler(st)
         healthy, limits = set(), {}
         t0 = time.monotonic()
+        # the documented command; the v1 tool (docker-compose) also aborts when the one-shot `keys`
+        # service exits, so there it is given the services to attach to (keys still starts first)
+        attach = [*LONG_LIVED, "supervisor"] if st.secure and st.tool == ["docker-compose"] else []
         proc = subprocess.Popen([*st.tool, "-p", st.project, "--project-directory", str(ROOT), "-f", str(st.files[0]),
-                                 "up", "--build", "--abort-on-container-exit", "--exit-code-from", "supervisor"],
+                                 "up", "--build", "--abort-on-container-exit", "--exit-code-from", "supervisor",
+                                 *attach],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=st.env, cwd=ROOT)
         out = []
         reader = threading.Thread(target=lambda: out.extend(proc.stdout), daemon=True)
@@ -416,7 +419,7 @@ def _resume_missing():
 
 def _router_up(stack):
     p = subprocess.run([sys.executable, "-m", "formation.health", "router", "--timeout", "1"],
-                       env={**os.environ, "FORMATION_LISTEN": stack.endpoint}, capture_output=True, timeout=20,
+                       env={**stack.host_env(), "FORMATION_LISTEN": stack.endpoint}, capture_output=True, timeout=20,
                        cwd=ROOT)
     return p.returncode == 0
 

@@ -24,12 +24,16 @@ COMPOSE = ROOT / "docker-compose.yml"
 DOCKERFILE = ROOT / "Dockerfile"
 DOCKERIGNORE = ROOT / ".dockerignore"
 
-ENDPOINT = "tcp/router:7447"
+# Secure by default (once `formation keys` exists): a one-shot `keys` service makes the keys into a
+# volume, and every role speaks mutual TLS with them (tls/ endpoints, FORMATION_KEYS).
+SECURE = "\n  keys:" in COMPOSE.read_text()
+ENDPOINT = "tls/router:7447" if SECURE else "tcp/router:7447"
 ROLES = {"router": "router", "tracker": "tracker", "supervisor": "supervisor",
-         **{f"agent{i}": "agent" for i in range(1, 5)}}
+         **{f"agent{i}": "agent" for i in range(1, 5)}, **({"keys": "keys"} if SECURE else {})}
+ONE_SHOT = {"keys"}
 # flag dest -> environment variable (the runtime's contract: a flag wins over its variable)
 ENV_OF = {"listen": "FORMATION_LISTEN", "connect": "FORMATION_CONNECT", "fleet": "FORMATION_FLEET",
-          "id": "FORMATION_ID", "config": "FORMATION_CONFIG", "out": "FORMATION_OUT"}
+          "id": "FORMATION_ID", "config": "FORMATION_CONFIG", "out": "FORMATION_OUT", "keys": "FORMATION_KEYS"}
 
 
 # ---------------------------------------------------------------- helpers
@@ -176,12 +180,12 @@ def test_compose_services(compose):
         assert cmd[0] != "formation", f"{name}: the image's ENTRYPOINT is already `formation`"
     # the router listens on all interfaces of its container, on 7447, and publishes it
     router = services["router"]
-    assert _flag(_command(router), "--listen") == ["tcp/0.0.0.0:7447"]
+    assert _flag(_command(router), "--listen") == [ENDPOINT.split("/")[0] + "/0.0.0.0:7447"]
     ports = json.dumps(router.get("ports", []))
     assert "7447" in ports, f"router must publish 7447/tcp: {router.get('ports')}"
     assert "healthcheck" in router, "router needs a healthcheck so the clients start after it listens"
     for name in ROLES:
-        if name == "router":
+        if name in ("router", *ONE_SHOT):
             continue
         svc = services[name]
         cmd = _command(svc)
@@ -194,7 +198,7 @@ def test_compose_services(compose):
         if isinstance(deps, dict):
             assert deps["router"].get("condition") == "service_healthy", f"{name}: wait for a healthy router"
     assert "FORMATION_CONNECT" not in _env_of(router), "the router must not connect to itself"
-    fleets = {_env_of(services[n]).get("FORMATION_FLEET") for n in ROLES if n not in ("router", "supervisor")}
+    fleets = {_env_of(services[n]).get("FORMATION_FLEET") for n in ROLES if n not in ("router", "supervisor", *ONE_SHOT)}
     assert len(fleets) == 1, f"every role must use the same fleet, got {fleets}"
     for i in range(1, 5):
         cmd = _command(services[f"agent{i}"])
@@ -249,7 +253,7 @@ def test_scenario1_config_exists_and_fleet_matches(compose):
         base = config.load(str(path))
     fleet = base["experiment"]["fleet"]
     for name in ROLES:
-        if name in ("router", "supervisor"):
+        if name in ("router", "supervisor", *ONE_SHOT):
             continue
         got = _env_of(compose["services"][name]).get("FORMATION_FLEET")
         assert got == fleet, (f"{name}: FORMATION_FLEET={got!r} but {path.name} runs fleet {fleet!r}; "
@@ -264,6 +268,8 @@ def test_compose_command_is_real_cli_invocation(compose, name, monkeypatch):
     cmd = _command(svc)
     env = _env_of(svc)
     _parse(cmd, {}, monkeypatch)                       # the flags alone are a complete invocation
+    if name in ONE_SHOT:                               # `formation keys` has flags only
+        return
     with_env = _parse(cmd, env, monkeypatch)           # as the container runs it
     from_env = _parse([cmd[0]], env, monkeypatch)      # the role name alone, settings from FORMATION_*
     for dest, var in ENV_OF.items():
@@ -328,6 +334,9 @@ def test_compose_base_image_health_and_limits(compose):
         if isinstance(args, list):
             args = dict(a.split("=", 1) for a in args)
         assert args.get("BASE_IMAGE") == "python:3.11-slim", f"{name}: build args {args}"
+        if name in ONE_SHOT:
+            assert str(svc.get("restart")) == "no" and svc.get("mem_limit"), f"{name}: one-shot, limited"
+            continue
         test = (svc.get("healthcheck") or {}).get("test")
         assert test and list(test)[:4] == ["CMD", "python", "-m", "formation.health"], f"{name}: healthcheck {test}"
         assert list(test)[4] == ROLES[name], f"{name}: its healthcheck probes {test[4]!r}, not its role"
@@ -336,6 +345,30 @@ def test_compose_base_image_health_and_limits(compose):
         assert str(svc.get("restart")) == want, f"{name}: restart {svc.get('restart')!r}, want {want!r}"
     text = COMPOSE.read_text()
     assert "${FORMATION_BASE_IMAGE:-python:3.11-slim}" in text
+
+
+def test_compose_is_secure_by_default_when_the_project_has_keys(compose):
+    """Once `formation keys` exists, the stack uses it: the keys service fills the `keys` volume, every
+    role waits for it, mounts it read-only and speaks mutual TLS (FORMATION_KEYS=/keys, tls/ endpoints)."""
+    from formation.cli import build_parser
+    sub = next(a for a in build_parser()._actions if getattr(a, "choices", None) and "router" in a.choices)
+    if "keys" not in sub.choices:
+        pytest.skip("`formation keys` is missing (issue 9), so the stack cannot be secure yet")
+    assert SECURE, "`formation keys` exists, but docker-compose.yml has no keys service"
+    services = compose["services"]
+    keys = services["keys"]
+    assert _command(keys)[:3] == ["keys", "--out", "/keys"] and _flag(_command(keys), "--robots") == ["4"]
+    for name in ROLES:
+        if name in ONE_SHOT:
+            continue
+        svc = services[name]
+        assert _env_of(svc).get("FORMATION_KEYS") == "/keys", f"{name}: FORMATION_KEYS=/keys"
+        vols = json.dumps(svc.get("volumes") or [])
+        assert "/keys" in vols, f"{name}: must mount the keys volume: {vols}"
+        deps = svc.get("depends_on") or {}
+        assert isinstance(deps, dict) and deps.get("keys", {}).get("condition") == "service_completed_successfully", \
+            f"{name}: must wait for the keys service: {deps}"
+    assert "keys" in (compose.get("volumes") or {})
 
 
 def test_dockerignore_keeps_what_the_build_needs():
