@@ -36,8 +36,8 @@ RUN python3 -m venv /opt/formation \
 
 # Non-root user; it owns the results directory, so a fresh named volume mounted there is writable.
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/formation formation \
- && mkdir -p /results \
- && chown formation:formation /results
+ && mkdir -p /results /keys \
+ && chown formation:formation /results /keys
 USER formation
 WORKDIR /app
 VOLUME ["/results"]

@@ -14,8 +14,16 @@
 #   docker run --rm -v formation_results:/results --entrypoint cat formation:local /results/scenario1/sweep.json
 # (the volume is named <project>_results; the project is the directory name unless -p is given).
 #
-# Networking: explicit endpoints only. The router listens on tcp/0.0.0.0:7447; every other role
-# connects to tcp/router:7447 (the service name resolves on the compose network). The role commands
+# Secure by default: the one-shot `keys` service runs `formation keys --out /keys --robots 4` into the
+# volume `keys` (it keeps keys that are already there), and every role waits for it, mounts it read-only
+# and speaks mutual TLS only (FORMATION_KEYS=/keys): the router enforces the access-control policy of
+# the folder, so a container on this network without a certificate cannot connect at all. The v1
+# `docker-compose` tool also aborts `up --abort-on-container-exit` when `keys` exits; with it, name the
+# services: `docker-compose up --build --abort-on-container-exit --exit-code-from supervisor router
+# tracker agent1 agent2 agent3 agent4 supervisor` (keys still runs first). `down -v` removes the keys.
+#
+# Networking: explicit endpoints only. The router listens on tls/0.0.0.0:7447; every other role
+# connects to tls/router:7447 (the service name resolves on the compose network). The role commands
 # switch Zenoh multicast scouting off themselves. The settings are also given as the FORMATION_*
 # environment variables the runtime reads (a flag wins over its variable); tests/test_deploy_compose.py
 # checks that flags and variables agree and that every command parses with the real CLI.
@@ -29,8 +37,9 @@
 # (here the Compose tool is the `docker-compose` command: same flags). FORMATION_IMAGE names the built
 # image (default formation:local). `make compose-test` runs exactly this under a unique project name.
 #
-# Health: every service's healthcheck asks Zenoh, not a port (python -m formation.health ROLE): the
-# router completes a Zenoh handshake as a router; the tracker's and each agent's liveliness token
+# Health: every service's healthcheck asks Zenoh, not a port (python -m formation.health ROLE, over
+# mutual TLS as the supervisor identity, the one allowed to query): the router completes a Zenoh
+# handshake as a router; the tracker's and each agent's liveliness token
 # answers through the router; the supervisor's config queryable replies. Memory limits sit above the
 # peak memory measured by `make compose-test` (see docs/deployment.md). The long-lived roles restart
 # on failure (a crashed agent comes back and declares itself alive again).
@@ -48,12 +57,17 @@ x-formation: &formation
   restart: on-failure
   stop_grace_period: 10s
   mem_limit: 128m
+  volumes:
+    - keys:/keys:ro
   depends_on:
+    keys:
+      condition: service_completed_successfully
     router:
       condition: service_healthy
 
 x-client-env: &client-env          # tracker and agents
-  FORMATION_CONNECT: tcp/router:7447
+  FORMATION_CONNECT: tls/router:7447
+  FORMATION_KEYS: /keys
   FORMATION_FLEET: ${FORMATION_FLEET:-scenario1}   # must equal [experiment] fleet of the supervisor's config
 
 x-health: &health                  # the role's liveliness token answers through the router
@@ -63,15 +77,30 @@ x-health: &health                  # the role's liveliness token answers through
   start_period: 5s
 
 services:
+  keys:                           # one-shot: makes (or keeps) the CA and one key pair per identity
+    image: ${FORMATION_IMAGE:-formation:local}
+    build: *build
+    restart: "no"
+    mem_limit: 128m
+    command: ["keys", "--out", "/keys", "--robots", "4"]
+    volumes:
+      - keys:/keys
+
   router:
     image: ${FORMATION_IMAGE:-formation:local}
     build: *build
     init: true
     restart: on-failure
     mem_limit: 128m
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["router", "--listen", "tls/0.0.0.0:7447"]
     environment:
-      FORMATION_LISTEN: tcp/0.0.0.0:7447
+      FORMATION_LISTEN: tls/0.0.0.0:7447
+      FORMATION_KEYS: /keys
+    volumes:
+      - keys:/keys:ro
+    depends_on:
+      keys:
+        condition: service_completed_successfully
     ports:
       - "${FORMATION_ROUTER_PUBLISH:-7447}:7447/tcp"   # host side: FORMATION_ROUTER_PUBLISH, e.g. 127.0.0.1:17447
     healthcheck:
@@ -83,7 +112,7 @@ services:
 
   tracker:
     <<: *formation
-    command: ["tracker", "--connect", "tcp/router:7447"]
+    command: ["tracker", "--connect", "tls/router:7447"]
     environment:
       <<: *client-env
     healthcheck:
@@ -92,7 +121,7 @@ services:
 
   agent1:
     <<: *formation
-    command: ["agent", "--id", "1", "--connect", "tcp/router:7447"]
+    command: ["agent", "--id", "1", "--connect", "tls/router:7447"]
     environment:
       <<: *client-env
       FORMATION_ID: "1"
@@ -102,7 +131,7 @@ services:
 
   agent2:
     <<: *formation
-    command: ["agent", "--id", "2", "--connect", "tcp/router:7447"]
+    command: ["agent", "--id", "2", "--connect", "tls/router:7447"]
     environment:
       <<: *client-env
       FORMATION_ID: "2"
@@ -112,7 +141,7 @@ services:
 
   agent3:
     <<: *formation
-    command: ["agent", "--id", "3", "--connect", "tcp/router:7447"]
+    command: ["agent", "--id", "3", "--connect", "tls/router:7447"]
     environment:
       <<: *client-env
       FORMATION_ID: "3"
@@ -122,7 +151,7 @@ services:
 
   agent4:
     <<: *formation
-    command: ["agent", "--id", "4", "--connect", "tcp/router:7447"]
+    command: ["agent", "--id", "4", "--connect", "tls/router:7447"]
     environment:
       <<: *client-env
       FORMATION_ID: "4"
@@ -135,17 +164,20 @@ services:
     restart: "no"                 # it exits when the experiment is done (1 if a run failed)
     mem_limit: 384m               # it keeps the record and draws the figures
     command: ["supervisor", "--config", "experiments/scenario1.toml",
-              "--connect", "tcp/router:7447", "--out", "/results/scenario1"]
+              "--connect", "tls/router:7447", "--out", "/results/scenario1"]
     environment:                  # the supervisor's fleet is the one in its config file
-      FORMATION_CONNECT: tcp/router:7447
+      FORMATION_CONNECT: tls/router:7447
+      FORMATION_KEYS: /keys
       FORMATION_CONFIG: experiments/scenario1.toml
       FORMATION_OUT: /results/scenario1
     healthcheck:                  # its config queryable replies through the router
       <<: *health
       test: ["CMD", "python", "-m", "formation.health", "supervisor"]
     volumes:
+      - keys:/keys:ro
       - ./experiments:/app/experiments:ro
       - results:/results
 
 volumes:
   results:
+  keys:
