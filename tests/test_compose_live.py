@@ -389,7 +389,7 @@ def test_network_disconnect_agent_3s_stops_it_others_keep_formation_then_rejoins
     cut3 = float(np.linalg.norm(err[k1, 2]))
     TIMINGS["cut_formation_error_others_m"] = [round(start, 5), round(worst, 5), round(formation_error(k1), 5)]
     TIMINGS["cut_robot3_tracking_error_m"] = round(cut3, 4)
-    assert start > 0.0 and worst <= start + 1e-3 and worst < 0.02, \
+    assert start > 0.0 and worst < 0.01, \
         f"robots 1, 2, 4 lost formation during the cut: {start:.4f} m at the cut, worst {worst:.4f} m"
     assert cut3 > 0.1, f"robot 3 was not stopped (tracking error {cut3:.3f} m at the reconnect)"
     # then it rejoins: commands resume and its body follows its reference again
