@@ -395,7 +395,8 @@ STATS_SCHEMA = {
              "loop_wall_s": "float?", "late_frames": "int0", "missing_cmds": "int0", "watchdog_stops": "int0",
              "missing_robots": "intlist", "perturbations_applied": "applied", "rejected": "counts",
              "resent_frames": "int0", "duplicates": "int0", "superseded": "int0",
-             "events": "events", "bridge": "map"},               # the last two: the ROS 2 bridge's
+             "events": "events", "bridge": "map",                # these two: the ROS 2 bridge's
+             "watchdog_events": "watchdog"},
     "perturb-ack": {**_IDENTITY, "n": "int0", "seq": "text?"},
     "perturb-error": {**_IDENTITY, "why": "text", "seq": "text?"},
 }
@@ -442,6 +443,11 @@ def _check(kind, v):
     elif kind == "events":
         if type(v) is list and len(v) <= 10_000 and all(
                 type(e) is dict and type(e.get("event")) is str and len(e["event"]) <= TEXT_MAX for e in v):
+            return v
+    elif kind == "watchdog":
+        if type(v) is list and len(v) <= 10_000 and all(
+                type(e) is dict and _num_ok(e.get("t")) and type(e.get("robot")) is int and e["robot"] >= 1
+                and e.get("event") in ("stopped", "moving") for e in v):
             return v
     elif kind == "map":
         if type(v) is dict and all(type(a) is str for a in v):

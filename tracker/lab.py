@@ -15,7 +15,8 @@ from formation import config, scenario, unicycle
 from formation.camera import Camera
 from formation.scenario import Scenario
 
-#: realtime: a robot whose last command is older than this (s) is stopped.
+#: realtime: a robot is stopped no later than this (s) after its last command arrived: at the last
+#: frame before its command would be older than this (frames are checked once per frame period).
 COMMAND_TIMEOUT = 0.5
 
 
@@ -47,6 +48,8 @@ class Lab:
         self.t_robot = np.zeros(sc.m)      # experiment time each robot is integrated to
         self.t_cmd = np.zeros(sc.m)        # experiment time of each robot's last command
         self.watchdog_stops = 0
+        self.watchdog_events = []          # {"t", "robot", "event": "stopped" | "moving"}, experiment time
+        self.stopped = np.zeros(sc.m, bool)
 
     def frame(self, k):
         """Apply perturbations due at frame k, then measure: ``(q copy, z, valid)``."""
@@ -72,12 +75,18 @@ class Lab:
         """Realtime: robot i's command ``(v, omega)`` arrives at experiment time t (s)."""
         self._integrate(np.array([i]), t)
         self.v[i], self.omega[i], self.t_cmd[i] = v, omega, t
+        if self.stopped[i]:
+            self.stopped[i] = False
+            self.watchdog_events.append({"t": round(float(t), 4), "robot": i + 1, "event": "moving"})
 
     def advance(self, t):
         """Realtime: integrate every robot up to t; stop robots whose command is stale."""
-        stale = (t - self.t_cmd > COMMAND_TIMEOUT) & ((self.v != 0) | (self.omega != 0))
+        stale = (t + self.sc.dt - self.t_cmd > COMMAND_TIMEOUT) & ((self.v != 0) | (self.omega != 0))
         self._integrate(np.arange(self.sc.m), t)
         if np.any(stale):
             self.watchdog_stops += int(stale.sum())
+            self.stopped |= stale
+            self.watchdog_events += [{"t": round(float(t), 4), "robot": int(i) + 1, "event": "stopped"}
+                                     for i in np.flatnonzero(stale)]
             self.v[stale] = 0.0
             self.omega[stale] = 0.0
