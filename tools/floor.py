@@ -43,7 +43,7 @@ def _sizes(m, k=1000):
     error = len(wire.encode_error(run, k, 1, (0.1, 0.2, 0.3, 0.4), ts))
     cmd = len(wire.encode_cmd(run, k, 1, 0.1, 0.2, (0.1, 0.2, 0.3), (0.1, 0.2, 0.3, 0.4), ts))
     q = np.full((m, 3), 0.1)
-    truth = len(wire.encode_truth(run, k, q, q, np.ones(m, bool), ts))
+    truth = len(wire.encode_truth(run, k, q, q, np.ones(m, bool), ts, np.full((m, 2), 0.1), np.ones(m, bool)))
     return {"pose": pose, "error": error, "cmd": cmd, "truth": truth}
 
 

@@ -271,7 +271,7 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
         res["truth_frames_missing"] = sum(1 for e in s["degraded"] if "truth missing" in e)
         back = [e["epoch_s"] for e in s["events"] if "tracker 0 rejoined" in e["event"]]
         res["reconnect_s"] = back[0] - t_back if back else None
-        resumed = [e["epoch_s"] for e in s["events"] if "commands resumed" in e["event"]]
+        resumed = [e["epoch_s"] for e in s["events"] if "commands resumed at frame" in e["event"]]
         res["resume_s"] = max(resumed) - t_back if len(resumed) == s["robots"] else None
     else:
         res["bit_identical"] = same(s, reference(cfg, tmp / f"{name}-ref")) if s["error"] is None else False
