@@ -34,6 +34,7 @@ def print_indicators(summary, file=sys.stdout):
 
 def cmd_reference(args):
     from . import config, results, scenario, simulation
+    t_all = time.perf_counter()
     cfg = config.load(args.config)
     sc = scenario.build(cfg)
     results.prepare_out(args.out)
@@ -41,7 +42,8 @@ def cmd_reference(args):
     rec = simulation.simulate(sc, progress=_progress("reference"))
     sim_s = time.perf_counter() - t0
     summary = results.summarize(rec, sc, mode="reference", wall_time_s=sim_s,
-                                frames_per_s=sc.frames / sim_s if sim_s > 0 else None)
+                                frames_per_s=sc.frames / sim_s if sim_s > 0 else None,
+                                total_time_s=time.perf_counter() - t_all)
     results.write_all(args.out, rec, summary, figures=not args.no_figures)
     print_indicators(summary)
     print(f"simulated {sc.frames} frames x {sc.m} robots in {sim_s:.3f} s; wrote {args.out}/summary.json")

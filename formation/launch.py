@@ -1,15 +1,28 @@
-"""``formation run``: the whole system on this machine, each role its own OS process.
+"""Starting and stopping OS processes: the one launcher of the project.
 
-Starts a router on a free loopback port, the tracker, one agent per robot and
-the supervisor (all through ``subprocess``, never fork after a Zenoh session),
-waits for the supervisor, then stops everything it started: also on Ctrl-C,
-SIGTERM, or when a child dies. Children get SIGTERM if this process dies
-(PR_SET_PDEATHSIG), so nothing is left orphaned. Role logs go to
-``OUT/logs/<role>.log``.
+:class:`Processes` starts every child of ``formation run``, of the tests' live
+systems (:class:`LocalFleet`) and of the network-namespace lab
+(``tools/netns_lab.py``, which wraps each command in ``ip netns exec``). Each
+child gets its own process group (so a terminal's Ctrl-C reaches only the
+launcher, which decides the order of shutdown) and SIGTERM if the launcher
+dies (``PR_SET_PDEATHSIG``), so nothing is left orphaned; :meth:`Processes.stop`
+sends SIGTERM to every group, waits a bounded grace time, then SIGKILLs what
+is left. Children are started with ``subprocess`` (never by forking a process
+that has a Zenoh session open).
+
+``formation run`` (:func:`run_system`) starts a router on a free loopback
+port, the tracker, one agent per robot and the supervisor, waits for the
+supervisor, then stops everything. It stops at once when any child dies: the
+supervisor is told to stop (it writes what it recorded), the run's summary
+gets ``error`` naming the child (e.g. ``agent 2 exited with signal SIGKILL``)
+and the exit status is 1. Ctrl-C or SIGTERM stop the run the same way (exit
+status 130). Role logs go to ``OUT/logs/<role>.log``.
 """
 from __future__ import annotations
 
 import ctypes
+import glob
+import json
 import os
 import signal
 import socket
@@ -20,8 +33,10 @@ import time
 from . import config as config_mod
 from . import results
 
-STOP_GRACE = 3.0       # s between SIGTERM and SIGKILL
-ROUTER_TIMEOUT = 10.0  # s for the router to accept connections
+STOP_GRACE = 3.0            # s between SIGTERM and SIGKILL (formation run)
+SUPERVISOR_GRACE = 10.0     # s for a stopped supervisor to write what it recorded
+ROUTER_TIMEOUT = 10.0       # s for the router to accept connections
+POLL = 0.1                  # s between looks at the children
 
 _libc = None
 
@@ -35,23 +50,156 @@ def _die_with_parent():
         pass
 
 
+def formation_argv(*args) -> list[str]:
+    """The command line of ``formation ARGS`` with this interpreter."""
+    return [sys.executable, "-m", "formation.cli", *map(str, args)]
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def wait_port(port, timeout, proc):
+def wait_port(port, timeout, proc, host="127.0.0.1"):
+    """Wait until ``host:port`` accepts TCP connections (RuntimeError if ``proc`` exits or time runs out)."""
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         if proc.poll() is not None:
-            raise RuntimeError(f"the router exited with code {proc.returncode}")
+            raise RuntimeError(f"the router {exit_text(proc.returncode)}")
         try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            with socket.create_connection((host, port), timeout=0.2):
                 return
         except OSError:
             time.sleep(0.05)
     raise RuntimeError(f"the router did not listen on port {port} within {timeout:g} s")
+
+
+def exit_text(code) -> str:
+    """``exited with code 1`` / ``exited with signal SIGKILL`` for a Popen return code."""
+    if code is not None and code < 0:
+        try:
+            return f"exited with signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"exited with signal {-code}"
+    return f"exited with code {code}"
+
+
+def role_label(name) -> str:
+    """``agent3`` -> ``agent 3`` (the way summaries name participants)."""
+    stem = name.rstrip("0123456789")
+    return f"{stem} {name[len(stem):]}" if stem != name else name
+
+
+class Processes:
+    """Named child processes, each in its own process group, stopped together."""
+
+    def __init__(self, log_dir=None, cwd=None):
+        self.log_dir = None if log_dir is None else str(log_dir)
+        if self.log_dir:
+            os.makedirs(self.log_dir, exist_ok=True)
+        self.cwd = None if cwd is None else str(cwd)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def log_path(self, name):
+        return os.path.join(self.log_dir, f"{name}.log")
+
+    def spawn(self, name, argv, log=True, env=None, stdout=None, stderr=None, text=None):
+        """Start ``argv`` as child ``name``.
+
+        ``log``: True writes stdout+stderr to ``<log_dir>/<name>.log``, a path writes them there,
+        False leaves ``stdout``/``stderr`` as given (inherited by default).
+        """
+        out = None
+        if log:
+            out = open(self.log_path(name) if log is True else log, "wb")
+            stdout, stderr = out, subprocess.STDOUT
+        try:
+            p = subprocess.Popen([str(a) for a in argv], stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL,
+                                 cwd=self.cwd, env=env, start_new_session=True, preexec_fn=_die_with_parent,
+                                 text=text)
+        finally:
+            if out:
+                out.close()
+        self.procs[name] = p
+        return p
+
+    def __getitem__(self, name):
+        return self.procs[name]
+
+    def dead(self, exclude=()):
+        """``[(name, returncode)]`` of the children that have exited."""
+        return [(n, p.returncode) for n, p in self.procs.items() if n not in exclude and p.poll() is not None]
+
+    def send(self, name, sig):
+        """Send ``sig`` to child ``name``'s process group."""
+        p = self.procs[name]
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def kill(self, name, sig=signal.SIGKILL, timeout=10.0):
+        """Signal child ``name`` (its process only) and wait for it."""
+        p = self.procs[name]
+        p.send_signal(sig)
+        return p.wait(timeout)
+
+    def stop(self, grace=STOP_GRACE) -> dict:
+        """SIGTERM every group still running, wait up to ``grace`` s in all, SIGKILL the rest.
+
+        Returns ``{name: returncode}``.
+        """
+        procs = list(reversed(list(self.procs.items())))
+        for name, _ in procs:
+            self.send(name, signal.SIGTERM)
+        t_end = time.monotonic() + grace
+        codes = {}
+        for name, p in procs:
+            try:
+                codes[name] = p.wait(max(0.01, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                codes[name] = None
+        for name, p in procs:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)     # what is left of the group, leader or not
+            except (ProcessLookupError, PermissionError):
+                pass
+            try:
+                got = p.wait(3.0)
+            except subprocess.TimeoutExpired:
+                got = None
+            if codes[name] is None:
+                codes[name] = got
+        return dict(reversed(list(codes.items())))
+
+
+class LocalFleet(Processes):
+    """A router on a free loopback port, the tracker and agents 1..m, started with the role commands."""
+
+    def __init__(self, log_dir, agents, fleet, cwd=None):
+        super().__init__(log_dir, cwd)
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.fleet = fleet
+        try:
+            router = self.spawn("router", formation_argv("router", "--listen", self.endpoint))
+            wait_port(self.port, ROUTER_TIMEOUT, router)
+            self.spawn("tracker", formation_argv("tracker", "--connect", self.endpoint, "--fleet", fleet))
+            for i in range(1, agents + 1):
+                self.add_agent(i)
+        except BaseException:
+            self.stop()
+            raise
+
+    def add_agent(self, i):
+        return self.spawn(f"agent{i}", formation_argv("agent", "--id", i, "--connect", self.endpoint,
+                                                      "--fleet", self.fleet))
+
+    def supervisor_argv(self, config, out, wait=30):
+        return formation_argv("supervisor", "--config", config, "--out", out, "--connect", self.endpoint,
+                              "--fleet", self.fleet, "--wait", wait)
 
 
 def robots_needed(path) -> tuple[int, dict]:
@@ -65,87 +213,87 @@ def robots_needed(path) -> tuple[int, dict]:
     return cfg["trajectory"]["robots"], cfg
 
 
-class System:
-    """The child processes of one embedded system."""
+def _summaries(out_dir):
+    return [os.path.join(out_dir, "summary.json")] + sorted(glob.glob(os.path.join(out_dir, "runs", "*",
+                                                                                  "summary.json")))
 
-    def __init__(self, out_dir):
-        self.procs = []
-        self.logs = os.path.join(out_dir, "logs")
-        os.makedirs(self.logs, exist_ok=True)
 
-    def spawn(self, name, argv, log=True):
-        cmd = [sys.executable, "-m", "formation.cli", *argv]
-        out = open(os.path.join(self.logs, f"{name}.log"), "wb") if log else None
-        p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT if log else None,
-                             stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
-        if out:
-            out.close()
-        self.procs.append((name, p))
-        return p
+def mark_stopped(out_dir, why, since):
+    """Put ``why`` as the ``error`` of every failed summary under ``out_dir`` written after ``since``.
 
-    def dead(self):
-        return [(n, p.returncode) for n, p in self.procs if p.poll() is not None]
-
-    def stop(self):
-        for _, p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        t_end = time.monotonic() + STOP_GRACE
-        for _, p in self.procs:
-            try:
-                p.wait(max(0.0, t_end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+    The supervisor was stopped because a child died; it wrote what it recorded with its own
+    view of the end ("interrupted" or "agent 3 lost"), which stays in ``events``.
+    """
+    for path in _summaries(out_dir):
+        try:
+            if os.path.getmtime(path) < since:
+                continue
+            with open(path) as f:
+                s = json.load(f)
+        except (OSError, ValueError):
+            continue
+        if s.get("error") is None:
+            continue
+        s.setdefault("events", []).append({"wall_s": None, "event": f"supervisor: {s['error']}"})
+        s["error"] = why
+        s["complete"] = False
+        results.write_summary(os.path.dirname(path), s)
 
 
 def run_system(config_path, out_dir, stream=sys.stderr) -> int:
-    """Launch everything for a run or sweep file; returns the supervisor's exit code."""
+    """Launch everything for a run or sweep file; returns the exit status."""
     m, cfg = robots_needed(config_path)
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    system = System(out_dir)
     interrupted = []
 
     def on_signal(signum, _frame):
         interrupted.append(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    system = None
     try:
-        router = system.spawn("router", ["router", "--listen", endpoint])
-        wait_port(port, ROUTER_TIMEOUT, router)
-        system.spawn("tracker", ["tracker", "--connect", endpoint, "--fleet", fleet])
-        for i in range(1, m + 1):
-            system.spawn(f"agent{i}", ["agent", "--id", str(i), "--connect", endpoint, "--fleet", fleet])
-        print(f"formation run: router {endpoint}, tracker, {m} agent(s), supervisor "
-              f"(logs in {system.logs})", file=stream, flush=True)
-        sup = system.spawn("supervisor", ["supervisor", "--config", str(config_path), "--out", str(out_dir),
-                                          "--connect", endpoint, "--wait", "30"], log=False)
-        reported = set()
+        system = LocalFleet(os.path.join(out_dir, "logs"), m, fleet)
+        print(f"formation run: router {system.endpoint}, tracker, {m} agent(s), supervisor "
+              f"(logs in {system.log_dir})", file=stream, flush=True)
+        sup = system.spawn("supervisor", system.supervisor_argv(config_path, out_dir), log=False)
+        t_all_alive = time.time()
         while sup.poll() is None:
             if interrupted:
                 print("formation run: interrupted, stopping everything", file=stream, flush=True)
-                sup.send_signal(signal.SIGINT)
-                try:
-                    sup.wait(10)
-                except subprocess.TimeoutExpired:
-                    sup.kill()
+                _stop_supervisor(sup, signal.SIGINT)
                 return 130
-            for name, code in system.dead():
-                if name != "supervisor" and name not in reported:
-                    reported.add(name)
-                    print(f"formation run: {name} exited with code {code} (see {system.logs}/{name}.log)",
-                          file=stream, flush=True)
-                    if name == "router":
-                        sup.send_signal(signal.SIGTERM)
-            time.sleep(0.1)
-        return sup.returncode
+            dead = system.dead(exclude=("supervisor",))
+            if dead:
+                break
+            t_all_alive = time.time()
+            time.sleep(POLL)
+        dead = system.dead(exclude=("supervisor",))
+        if not dead:
+            return sup.returncode
+        name, code = dead[0]
+        why = f"{role_label(name)} {exit_text(code)}"
+        print(f"formation run: error: {why} (see {system.log_path(name)}); stopping everything",
+              file=stream, flush=True)
+        _stop_supervisor(sup, signal.SIGTERM)
+        mark_stopped(out_dir, why, t_all_alive - 1.0)
+        return 1
     finally:
-        system.stop()
+        if system is not None:
+            system.stop()
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _stop_supervisor(sup, sig):
+    """Ask the supervisor to stop (it writes what it recorded), SIGKILL it after SUPERVISOR_GRACE s."""
+    if sup.poll() is None:
+        sup.send_signal(sig)
+    try:
+        sup.wait(SUPERVISOR_GRACE)
+    except subprocess.TimeoutExpired:
+        sup.kill()
+        sup.wait()
 
 
 def main(args):

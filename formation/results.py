@@ -1,8 +1,7 @@
 """Run outputs (DESIGN section 7): summary.json, the per-frame record and figures.
 
-``OUT/summary.json``: ``P_ind``, ``P_form``, ``P_total``, ``frames``, ``per_robot``
-(each robot's RMS term of P_ind), ``per_pair`` (each pair's term of P_form),
-``bandwidth``, ``latency_ms``, ``rejected_messages``, ``config`` and more.
+``OUT/summary.json``: the keys of :data:`SUMMARY_SCHEMA`, the same for the reference
+and the distributed runs.
 ``OUT/record.npz``: the arrays of :class:`formation.simulation.Record`.
 ``OUT/frames.csv``: the same, one row per frame and robot (small runs only).
 ``OUT/paths.png``, ``OUT/errors.png``: paths against references, errors over time.
@@ -48,28 +47,87 @@ def per_pair_terms(m, per_pair) -> dict | None:
     return {f"{i + 1}-{j + 1}": float(x) for (i, j), x in zip(zip(*np.triu_indices(m, 1)), per_pair)}
 
 
+# The one schema of summary.json, written by `formation reference` (and the reference sweep runner)
+# and by the supervisor of the distributed runs: key -> (what it is, its value in the reference).
+# A value of NA marks a key that has no meaning for the in-process reference; there it is the
+# default shown (null or empty). Both writers go through finish_summary, and a test checks that
+# their key sets equal SUMMARY_SCHEMA's.
+NA = "no meaning in the reference"
+SUMMARY_SCHEMA = {
+    "P_ind": ("sum of the robots' RMS tracking errors (m)", None),
+    "P_form": ("sum of the pairs' RMS formation errors (m)", None),
+    "P_total": ("mu_ind P_ind + mu_form P_form", None),
+    "frames": ("frames recorded (the truth of that many frames is in the record)", None),
+    "frames_planned": ("l = round(duration * camera_rate), the frames the run was to have", None),
+    "robots": ("m", None),
+    "frame_period": ("s, 1 / camera_rate", None),
+    "per_robot": ("each robot's RMS term of P_ind", None),
+    "per_pair": ("{'i-j': term} of P_form, or null past 64 robots", None),
+    "missing_frames": ("{robot: frames without its command}; empty when complete", None),
+    "complete": ("every frame of every robot recorded", None),
+    "mode": ("lockstep, realtime, or reference", None),
+    "run_id": ("the run's id on the wire", (NA, None)),
+    "error": ("why the run failed or stopped; null when it succeeded", None),
+    "topology": ("{label, edges}", None),
+    "bandwidth": ("error exchange per second of experiment time", None),
+    "latency_ms": ("{pose_to_command, error_delivery} percentiles", (NA, None)),
+    "rejected_messages": ("messages counted and dropped", (NA, 0)),
+    "rejected_by_reason": ("{reason: count}", (NA, {})),
+    "rejected_by_process": ("{'role id': {reason: count}}", (NA, {})),
+    "lost_messages": ("error messages lost by the emulated loss", None),
+    "tracker": ("the tracker's report: late frames, missing commands, watchdog stops, perturbations",
+                (NA, None)),
+    "events": ("what happened during the run (participants lost, ...)", (NA, [])),
+    "processes": ("role, id, pid and host of every participant", (NA, [])),
+    "wall_time_s": ("s of wall time of the frame loop", None),
+    "total_time_s": ("s of wall time of the whole run, set-up and outputs included", None),
+    "frames_per_s": ("frames / wall_time_s; null for a failed run", None),
+    "config": ("the fully resolved configuration", None),
+}
+
+
+def finish_summary(fields: dict) -> dict:
+    """``fields`` in the order of SUMMARY_SCHEMA, with the keys that have no value filled in
+    (null or empty, as the schema says); keys outside the schema are kept, at the end."""
+    out = {}
+    for key, (_what, na) in SUMMARY_SCHEMA.items():
+        if key in fields:
+            out[key] = fields[key]
+        elif na is not None:
+            out[key] = na[1]
+        else:
+            raise KeyError(f"summary: no value for {key!r}")
+    out.update({k: v for k, v in fields.items() if k not in out})
+    return out
+
+
 def summarize(rec: Record, sc: Scenario, **extra) -> dict:
-    """The summary dict of a recorded run; ``extra`` keys are added as given."""
+    """The summary of a run of the reference loop (all SUMMARY_SCHEMA keys); ``extra`` keys as given."""
     e = sc.cfg["experiment"]
     pind, per_robot = indicators.p_ind(rec.xi)
     pform, per_pair = indicators.p_form(rec.ref, rec.pose_meas[:, :, :2])
+    l = int(rec.t.shape[0])
     out = {
         "P_ind": pind,
         "P_form": pform,
         "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
-        "frames": int(rec.t.shape[0]),
+        "frames": l,
+        "frames_planned": sc.frames,
         "robots": sc.m,
         "frame_period": sc.dt,
         "per_robot": [float(x) for x in per_robot],
         "per_pair": per_pair_terms(sc.m, per_pair),
+        "missing_frames": {},
+        "complete": True,
+        "error": None,
         "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
         "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes),
-        "latency_ms": None,
-        "rejected_messages": 0,
+        "lost_messages": int(rec.lost_msgs),
         "config": sc.cfg,
     }
     out.update(extra)
-    return out
+    out.setdefault("total_time_s", out.get("wall_time_s"))
+    return finish_summary(out)
 
 
 def _jsonable(x):

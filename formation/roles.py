@@ -108,6 +108,8 @@ def add_parsers(sub):
     _required(s, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
     _required(s, "--out", "FORMATION_OUT", help="output folder")
     _connect(s)
+    s.add_argument("--fleet", default=os.environ.get("FORMATION_FLEET") or None,
+                   help="key namespace; overrides [experiment] fleet of the config [FORMATION_FLEET]")
     s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
                    help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")
     s.set_defaults(func=cmd_supervisor)

@@ -43,6 +43,7 @@ class Record:
     zeta: np.ndarray         # (l, m) compensator state at frame k
     published_msgs: int = 0
     published_bytes: int = 0
+    lost_msgs: int = 0                     # error messages lost by the emulated loss
     link_msgs: np.ndarray | None = None    # (E,) error messages delivered per edge
     link_bytes: np.ndarray | None = None   # (E,) payload bytes delivered per edge
 
@@ -72,6 +73,7 @@ class ErrorExchange:
         self.run_id = RUN_ID_TEMPLATE
         self.published_msgs = 0
         self.published_bytes = 0
+        self.lost_msgs = 0
         self.link_msgs = np.zeros(len(self.recv), np.int64)
         self.link_bytes = np.zeros(len(self.recv), np.int64)
 
@@ -89,6 +91,7 @@ class ErrorExchange:
             arrive = ~exchange.lost(self.seed, self.recv, self.send, s, self.loss)
             self.held[arrive] = sent[self.send[arrive]]
             self.has |= arrive
+            self.lost_msgs += int(len(arrive) - arrive.sum())
             self.link_msgs += arrive
             self.link_bytes += arrive * wire.error_size(self.run_id, s)
             for old in [f for f in self.history if f < s]:
@@ -146,4 +149,5 @@ def simulate(sc: Scenario, progress=None) -> Record:
             progress(k, l)
     rec.published_msgs, rec.published_bytes = ex.published_msgs, ex.published_bytes
     rec.link_msgs, rec.link_bytes = ex.link_msgs, ex.link_bytes
+    rec.lost_msgs = ex.lost_msgs
     return rec

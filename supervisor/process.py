@@ -286,7 +286,8 @@ class Supervisor:
         ind = self.recorder.indicators()
         out = dict(ind)
         out.update({
-            "frames": sc.frames,
+            "frames": int(self.recorder.have_truth.sum()),
+            "frames_planned": sc.frames,
             "robots": sc.m,
             "frame_period": sc.dt,
             "mode": sc.cfg["experiment"]["mode"],
@@ -309,7 +310,7 @@ class Supervisor:
             "frames_per_s": sc.frames / wall if wall and not error else None,
             "config": sc.cfg,
         })
-        return out
+        return results.finish_summary(out)
 
 
 def main(args):
@@ -320,10 +321,11 @@ def main(args):
     if "sweep" in raw:
         from formation import sweep
         base, specs = sweep.load_sweep(args.config)
-        fleet = base["experiment"]["fleet"]
+        cfgs = [base] + [s.cfg for s in specs]
     else:
         cfg = config_mod.resolve(raw)
-        fleet = cfg["experiment"]["fleet"]
+        cfgs = [cfg]
+    fleet = _override_fleet(cfgs, getattr(args, "fleet", None))
     results.prepare_out(args.out)
     session = node.open_session(connect=args.connect)
     sup = None
@@ -348,6 +350,19 @@ def main(args):
         if sup is not None:
             sup.close()
         session.close()
+
+
+def _override_fleet(cfgs, fleet):
+    """The run's fleet: ``--fleet`` (FORMATION_FLEET) if given, written into every config, else the config's."""
+    if fleet:
+        from formation import config as config_mod
+        try:
+            config_mod.resolve({"experiment": {"fleet": fleet}})
+        except config_mod.ConfigError as exc:
+            raise config_mod.ConfigError(f"--fleet: {str(exc).split(': ', 1)[1]}") from None
+        for c in cfgs:
+            c["experiment"]["fleet"] = fleet
+    return cfgs[0]["experiment"]["fleet"]
 
 
 def _print_run_facts(summary):

@@ -1,4 +1,4 @@
-"""`formation run` stops everything it started: on Ctrl-C, and when a child dies."""
+"""`formation run` stops everything it started: on Ctrl-C, and at once when any child dies."""
 from __future__ import annotations
 
 import os
@@ -7,12 +7,15 @@ import signal
 import subprocess
 import time
 
+import pytest
+
 from runtime_helpers import ROOT, formation_cmd, summary, write_config
 
 LONG = """
 [experiment]
 name = "long"
 duration = 600.0
+mode = "{mode}"
 fleet = "{fleet}"
 [topology]
 preset = "E"
@@ -36,8 +39,8 @@ def _children_of_port(port):
     return pids
 
 
-def _start(tmp_path, fleet):
-    cfg = write_config(tmp_path / "long.toml", LONG.format(fleet=fleet))
+def _start(tmp_path, fleet, mode="lockstep"):
+    cfg = write_config(tmp_path / "long.toml", LONG.format(fleet=fleet, mode=mode))
     p = subprocess.Popen(formation_cmd("run", "--config", cfg, "--out", tmp_path / "out"), cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     port = None
@@ -65,20 +68,35 @@ def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path):
     s = summary(tmp_path / "out")
     assert s["error"].startswith("interrupted") and not s["complete"]
     import numpy as np
-    xi = np.load(tmp_path / "out" / "record.npz")["xi"]
+    rec = np.load(tmp_path / "out" / "record.npz")
+    xi = rec["xi"]
     recorded = int(np.isfinite(xi).all(axis=(1, 2)).sum())
     assert 0 < recorded < 18000                         # what was recorded before Ctrl-C is kept
     assert s["missing_frames"]["1"] == 18000 - int(np.isfinite(xi[:, 0]).all(axis=1).sum())
+    # frames: what was recorded, not what was planned
+    assert s["frames_planned"] == 18000
+    assert s["frames"] == int(np.isfinite(rec["pose_true"]).all(axis=(1, 2)).sum())
+    assert recorded <= s["frames"] < 18000
 
 
-def test_a_dead_child_ends_the_run_and_nothing_is_left(tmp_path):
-    p, port = _start(tmp_path, "l2")
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_dead_child_stops_the_run_at_once(tmp_path, mode):
+    """SIGKILL agent 2 in the middle of a 600 s run: everything stops within seconds, exit status 1,
+    one line naming the child, and the summary (error naming it, frames recorded) and record are kept."""
+    p, port = _start(tmp_path, f"l2{mode[0]}", mode)
     agent = next(pid for pid in _children_of_port(port)
-                 if "--id 3 " in open(f"/proc/{pid}/cmdline").read().replace("\0", " "))
+                 if "--id 2 " in open(f"/proc/{pid}/cmdline").read().replace("\0", " "))
+    t_kill = time.monotonic()
     os.kill(agent, signal.SIGKILL)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 1
-    assert "agent3 exited" in err
+    stopped_after = time.monotonic() - t_kill
+    assert p.returncode == 1, err
+    assert stopped_after < 20, stopped_after
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and "formation run: error: agent 2 exited with signal SIGKILL" in lines[0], err
     assert _children_of_port(port) == []
     s = summary(tmp_path / "out")
-    assert "agent 3" in s["error"]
+    assert s["error"] == "agent 2 exited with signal SIGKILL"
+    assert not s["complete"] and s["frames_planned"] == 18000 and 0 < s["frames"] < 18000
+    assert any(e["event"].startswith("supervisor: ") for e in s["events"])
+    assert (tmp_path / "out" / "record.npz").exists()

@@ -160,7 +160,7 @@ def test_missing_agent_is_named_and_never_hangs(tmp_path):
         assert p.returncode == 1
         assert "agent 4" in p.stderr and time.monotonic() - t0 < 20
         # now start agent 4, then kill agent 2 in the middle of a lockstep run
-        system._spawn("agent4", "agent", "--id", 4, "--connect", system.endpoint, "--fleet", "t2")
+        system.add_agent(4)
         long = write_config(tmp_path / "l.toml", _smoke("t2", 600.0))
         sup = system.supervisor_async(long, tmp_path / "l")
         time.sleep(4.0)
@@ -170,7 +170,7 @@ def test_missing_agent_is_named_and_never_hangs(tmp_path):
         s = summary(tmp_path / "l")
         assert "agent 2" in s["error"], s["error"]
         assert any("agent 2" in e["event"] for e in s["events"])
-        assert s["frames"] == 18000 and not s["complete"]
+        assert s["frames_planned"] == 18000 and 0 < s["frames"] < 18000 and not s["complete"]
     finally:
         system.stop()
 

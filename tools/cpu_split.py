@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from runtime_helpers import LiveSystem, formation_cmd  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from formation.launch import LocalFleet  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -36,16 +37,16 @@ def main():
     cfg = tmp / "run.toml"
     cfg.write_text(f'[experiment]\nduration = {args.duration}\nfleet = "cpu"\n[topology]\npreset = "E"\n'
                    f'[trajectory]\nrobots = {args.robots}\n[[initial]]\nrobot = 1\noffset = [-0.1, 0.05, 0.0]\n')
-    system = LiveSystem(tmp, args.robots, "cpu")
+    system = LocalFleet(tmp / "logs", args.robots, "cpu")
     try:
         time.sleep(2.0)
         before = {name: cpu_seconds(p.pid) for name, p in system.procs.items()}
-        sup = subprocess.Popen(formation_cmd("supervisor", "--config", cfg, "--out", tmp / "out",
-                                             "--connect", system.endpoint), stdout=subprocess.PIPE, text=True)
+        sup = subprocess.Popen(system.supervisor_argv(cfg, tmp / "out"), stdout=subprocess.PIPE, text=True)
         out, _ = sup.communicate()
         after = {name: cpu_seconds(p.pid) for name, p in system.procs.items()}
     finally:
         system.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
     frames = round(args.duration * 30)
     print(next((line for line in out.splitlines() if line.startswith("wall")), ""))
     print(f"{'process':10s} {'cpu s':>7s} {'ms/frame':>9s}")

@@ -38,6 +38,10 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from formation.launch import Processes  # noqa: E402  (the project's one process launcher)
 
 FAMILY = "fmt"                       # every namespace name starts with fmt<pid>-
 _NAME_RE = re.compile(rf"^{FAMILY}(\d+)-")
@@ -137,25 +141,6 @@ def cleanup_stale(family=FAMILY):
     return gone
 
 
-def kill_group(proc, grace=3.0):
-    """SIGTERM the process group of ``proc`` (started with start_new_session), then SIGKILL."""
-    if proc.poll() is None and grace > 0:
-        try:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=grace)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            pass
-    # SIGKILL whatever is left of the group (also children of a leader that already exited)
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
-        proc.wait(timeout=3.0)
-    except subprocess.TimeoutExpired:
-        pass
-
-
 class Lab:
     """Hosts in their own network namespaces on one bridge in a switch namespace."""
 
@@ -171,7 +156,7 @@ class Lab:
             raise LabError(f"host octets must be distinct, 1..254: {self.hosts}")
         self.switch = self.prefix + "sw"
         self.made = []            # namespaces created, in order
-        self.procs = []           # (host, Popen, log file)
+        self.processes = Processes()   # every command started in a host, each in its own process group
         self._closed = False
 
     # ------------------------------------------------------------ set-up
@@ -252,12 +237,10 @@ class Lab:
 
         ``ip netns exec`` execs the command, so the returned Popen's pid is the command's own pid.
         """
-        logf = open(log, "wb")
         full_env = dict(os.environ if env is None else env)
         full_env.setdefault("PYTHONUNBUFFERED", "1")
-        proc = subprocess.Popen(["ip", "netns", "exec", self.ns(host), *argv], stdin=subprocess.DEVNULL,
-                                stdout=logf, stderr=subprocess.STDOUT, env=full_env, start_new_session=True)
-        self.procs.append((host, proc, logf))
+        name = f"{host}#{len(self.processes.procs)}"
+        proc = self.processes.spawn(name, ["ip", "netns", "exec", self.ns(host), *argv], log=log, env=full_env)
         self.wait_in_netns(proc, host)
         return proc
 
@@ -297,23 +280,8 @@ class Lab:
 
     def stop(self, grace=3.0):
         """SIGTERM every process group we started, wait up to ``grace`` s for all, then SIGKILL the rest."""
-        procs = list(reversed(self.procs))
-        for _host, proc, _logf in procs:
-            if proc.poll() is None:
-                try:
-                    os.killpg(proc.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + grace
-        for _host, proc, _logf in procs:
-            try:
-                proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
-            except subprocess.TimeoutExpired:
-                pass
-        for _host, proc, logf in procs:
-            kill_group(proc, grace=0.0)          # SIGKILL what is left, and reap
-            logf.close()
-        self.procs = []
+        self.processes.stop(grace)
+        self.processes = Processes()
 
     def close(self):
         if self._closed:
