@@ -64,6 +64,11 @@ class Agent:
             self.teardown()
         elif op == "abort":
             self.teardown()
+        elif op == "stall" and self.brain is not None:      # the tracker asks who waits on whom
+            b = self.brain
+            self.stats_pub.put(wire.pack({"r": run, "op": "waiting", **node.identity("agent", self.id),
+                                          "k": b.pending[0] if b.pending is not None else b.next_k,
+                                          "on": [j + 1 for j in b.waiting_for()]}))
 
     def prepare(self, run, cfg):
         """Take part in a new run. A bad configuration is refused and leaves any current run alone."""

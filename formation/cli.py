@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 
 from .config import ConfigError
 
 EXIT_CONFIG = 2
+EXIT_RUNTIME = 1
 
 
 def _progress(prefix):
@@ -77,7 +79,8 @@ def cmd_stability(args):
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="formation", description=__doc__.splitlines()[0].replace("``", ""))
+    p.add_argument("--version", action="version", version=f"formation {version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("reference", help="run the exact loop in one process (the oracle)")
@@ -98,14 +101,36 @@ def build_parser():
     return p
 
 
+def version() -> str:
+    """The installed distribution's version (pyproject.toml)."""
+    from importlib import metadata
+    try:
+        return metadata.version("formation")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def zenoh_error_line(exc) -> str:
+    """A Zenoh error as one line, without the Rust source locations it carries."""
+    text = re.sub(r" at /\S+?\.rs:\d+\.?", "", str(exc))
+    return " ".join(text.split())
+
+
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
+    from . import roles
     try:
+        roles.check_endpoints(args)
         return args.func(args)
     except ConfigError as exc:
         print(f"formation: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    except Exception as exc:
+        if type(exc).__name__ != "ZError":       # zenoh.ZError, without importing zenoh here
+            raise
+        print(f"formation: error: zenoh: {zenoh_error_line(exc)}", file=sys.stderr)
+        return EXIT_RUNTIME
     except KeyboardInterrupt:
         print("formation: interrupted", file=sys.stderr)
         return 130

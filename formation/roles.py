@@ -13,9 +13,23 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+_ENDPOINT = re.compile(r"^[A-Za-z0-9_-]+/\S+$")
+
+
+def check_endpoints(args):
+    """Every ``--listen``/``--connect`` endpoint is ``<protocol>/<address>`` (ConfigError otherwise)."""
+    from .config import ConfigError
+    for flag in ("listen", "connect"):
+        for e in getattr(args, flag, None) or []:
+            if not _ENDPOINT.match(e):
+                raise ConfigError(f"--{flag}: {e!r} is not an endpoint: write <protocol>/<address>, "
+                                  f"e.g. tcp/127.0.0.1:7447")
 
 
 def _endpoints(text):

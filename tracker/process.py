@@ -19,8 +19,10 @@ from formation import config, node, scenario, wire
 from formation.config import ConfigError
 
 from .lab import Lab, perturbations_from
+from .stall import stall_message
 
 LOCKSTEP_TIMEOUT = float(os.environ.get("FORMATION_LOCKSTEP_TIMEOUT", "5.0"))   # s per frame
+STALL_ASK = 1.0             # s to collect the agents' answers after a lockstep timeout
 START_LEAD = 0.2            # s between "start" and frame 0 in realtime
 SAMPLES_MAX = 200_000
 
@@ -157,9 +159,10 @@ class Tracker:
                 ev = get(deadline - time.perf_counter())
                 if ev is None:
                     missing = [i + 1 for i in range(m) if not have[i]]
-                    return {"error": f"lockstep timeout: no command for frame {k} within {LOCKSTEP_TIMEOUT:g} s "
-                                     f"from robot(s) {missing}", "frames_done": k,
-                            "missing_robots": missing, "lat_cmd_ms": lat}
+                    waiting = self.ask_who_waits(k, missing)
+                    return {"error": stall_message(k, LOCKSTEP_TIMEOUT, missing, waiting), "frames_done": k,
+                            "missing_robots": missing, "waiting_robots": {str(i): on for i, on in waiting.items()},
+                            "lat_cmd_ms": lat}
                 if ev[0] != "cmd":
                     self.handle(ev)
                     continue
@@ -178,6 +181,31 @@ class Tracker:
             lab.step(v, w)
         wall = time.perf_counter() - t_start
         return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "loop_wall_s": wall}
+
+    def ask_who_waits(self, k, missing):
+        """After a lockstep timeout: ``{robot: [robots whose error it waits for]}`` from the missing
+        robots that answer a ``stall`` query within STALL_ASK s (see :mod:`formation.tracker.stall`)."""
+        inbox = node.Inbox()
+        sub = inbox.subscribe(self.s, f"{wire.root(self.fleet)}/stats/agent/*", "stats")
+        waiting = {}
+        try:
+            self.s.put(wire.run_key(self.fleet), wire.pack({"r": self.run, "op": "stall", "k": k}))
+            t_end = time.perf_counter() + STALL_ASK
+            while len(waiting) < len(missing) and (left := t_end - time.perf_counter()) > 0:
+                ev = inbox.get(left)
+                if ev is None:
+                    break
+                try:
+                    msg = wire.decode_control(ev[2])
+                except wire.Reject:
+                    continue
+                on = msg.get("on")
+                if (msg["r"] == self.run and msg.get("op") == "waiting" and msg.get("k") == k
+                        and msg.get("id") in missing and isinstance(on, list)):
+                    waiting[msg["id"]] = [j for j in on if isinstance(j, int)]
+        finally:
+            node.close_quietly(sub)
+        return waiting
 
     def run_realtime(self):
         sc, lab = self.sc, self.lab
