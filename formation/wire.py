@@ -221,3 +221,34 @@ def decode_control(payload) -> dict:
     if not isinstance(obj.get("r"), str):
         raise Reject("bad r")
     return obj
+
+
+# ---------------------------------------------------------------- sizes (`python -m formation.wire`)
+SAMPLE_RUN = "a1b2c3d4"        # run ids are 8 hex characters
+
+
+def error_size_steps(run=SAMPLE_RUN) -> list[tuple[int, int]]:
+    """``[(first frame, bytes)]``: where the error message's size changes (msgpack integers are
+    variable-length: k < 128 is one byte, then 2, 3, 5, 9 bytes)."""
+    steps = []
+    for k in (0, 128, 256, 65_536, 1 << 32):
+        steps.append((k, error_size(run, k)))
+    return steps
+
+
+def size_statement(m=4, run=SAMPLE_RUN) -> str:
+    """The payload sizes of the data plane, computed from the encoders (robot ids < 128)."""
+    import numpy as np
+    z = np.zeros((m, 3))
+    steps = error_size_steps(run)
+    err = ", ".join(f"{b} B from k = {k:,}" for k, b in steps[1:-1])
+    return "\n".join([
+        f"pose   {len(encode_pose(run, 0, 1, (0.0, 0.0, 0.0), True, 0.0))} B (k < 128)",
+        f"error  {steps[0][1]} B for k < 128, {err}",
+        f"cmd    {len(encode_cmd(run, 0, 1, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0,) * 4, 0.0))} B (k < 128)",
+        f"truth  {len(encode_truth(run, 0, z, z, [True] * m, 0.0))} B (k < 128, m = {m})",
+    ])
+
+
+if __name__ == "__main__":
+    print(size_statement())

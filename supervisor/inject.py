@@ -33,6 +33,14 @@ def current_run(session, fleet):
     return None
 
 
+def describe(item) -> str:
+    """``robot 2 moved by [0.0, 0.1, 0.0] at the first frame with t >= 7 s`` (or ``at the next frame``)."""
+    what = f"moved by {item['offset']}" if "offset" in item else f"put at {item['pose']}"
+    when = (f"at the first frame with t >= {item['t']:g} s (the next one if that time has passed)"
+            if item["t"] > 0 else "at the next frame")
+    return f"robot {item['robot']} {what} {when}"
+
+
 def main(args):
     item = {"t": float(args.at), "robot": args.robot}
     item["offset" if args.offset is not None else "pose"] = list(args.offset if args.offset is not None else args.pose)
@@ -64,8 +72,7 @@ def main(args):
             if msg.get("seq") != seq:
                 continue
             if msg.get("op") == "perturb-ack":
-                print(f"formation perturb: run {run}: robot {args.robot} {'moved by' if args.offset else 'put at'} "
-                      f"{item.get('offset') or item.get('pose')} from t = {args.at:g} s")
+                print(f"formation perturb: run {run}: {describe(item)}")
                 return 0
             print(f"formation perturb: error: the tracker refused it: {msg.get('why')}", file=sys.stderr)
             return 1

@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/readme_tables.py [results]
 
-Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json.
+Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json. tests/test_docs.py renders
+the same tables (with the reference runner) and checks the README's against them.
 """
 import json
 import os
@@ -14,48 +15,70 @@ def load(root, name):
         return json.load(f)["runs"]
 
 
+def _line(cells):
+    return "| " + " | ".join(cells) + " |"
+
+
 def wide(runs):
+    """Topologies down, indicator x case across (scenario 1)."""
     cases = list(dict.fromkeys(r["case"] for r in runs))
     topos = list(dict.fromkeys(r["topology"] for r in runs))
     by = {(r["topology"], r["case"]): r for r in runs}
     head = ["topology", "edges", "delivered B/s"] + [f"{k} {c}" for k in ("P_ind", "P_form", "P_total") for c in cases]
-    print("| " + " | ".join(head) + " |")
-    print("|---|" + "|".join(["---:"] * (len(head) - 1)) + "|")
+    out = [_line(head), "|---|" + "|".join(["---:"] * (len(head) - 1)) + "|"]
     for t in topos:
         first = by[(t, cases[0])]
         cells = [t, str(first["bandwidth"]["edges"]), f"{first['bandwidth']['error_delivered_bytes_per_s']:.0f}"]
         for k in ("P_ind", "P_form", "P_total"):
             for c in cases:
                 cells.append(f"{by[(t, c)][k]:.4f}")
-        print("| " + " | ".join(cells) + " |")
+        out.append(_line(cells))
+    return "\n".join(out)
 
 
 def simple(runs, axis=None):
+    """One row per run (scenario 2, the sharing sweep)."""
     head = ["topology"] + ([axis] if axis else []) + ["P_ind", "P_form", "P_total", "delivered B/s"]
-    print("| " + " | ".join(head) + " |")
-    print("|---|" + "|".join(["---:"] * (len(head) - 1)) + "|")
+    out = [_line(head), "|---|" + "|".join(["---:"] * (len(head) - 1)) + "|"]
     for r in runs:
         cells = [r["topology"]] + ([str(r[axis])] if axis else [])
         cells += [f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total")]
         cells.append(f"{r['bandwidth']['error_delivered_bytes_per_s']:.0f}")
-        print("| " + " | ".join(cells) + " |")
+        out.append(_line(cells))
+    return "\n".join(out)
+
+
+def delay(runs):
+    """P_total, topologies down, delay across (the delay sweep)."""
+    delays = list(dict.fromkeys(r["delay_frames"] for r in runs))
+    out = ["| topology | " + " | ".join(f"d = {d}" for d in delays) + " |",
+           "|---|" + "|".join(["---:"] * len(delays)) + "|"]
+    for t in dict.fromkeys(r["topology"] for r in runs):
+        out.append(f"| {t} | " + " | ".join(f"{r['P_total']:.4f}" for r in runs if r["topology"] == t) + " |")
+    return "\n".join(out)
+
+
+def render(runs, kind, axis=None):
+    """The table of one sweep: ``kind`` is wide, simple or delay."""
+    if kind == "wide":
+        return wide(runs)
+    if kind == "simple":
+        return simple(runs, axis)
+    if kind == "delay":
+        return delay(runs)
+    raise ValueError(f"unknown table kind {kind!r}")
 
 
 def main():
     root = sys.argv[1] if len(sys.argv) > 1 else "results"
     print("## scenario1\n")
-    wide(load(root, "scenario1"))
+    print(wide(load(root, "scenario1")))
     print("\n## scenario2\n")
-    simple(load(root, "scenario2"))
+    print(simple(load(root, "scenario2")))
     print("\n## comm-share\n")
-    simple(load(root, "comm-share"), "share_every")
+    print(simple(load(root, "comm-share"), "share_every"))
     print("\n## comm-delay (P_total)\n")
-    runs = load(root, "comm-delay")
-    delays = list(dict.fromkeys(r["delay_frames"] for r in runs))
-    print("| topology | " + " | ".join(f"d = {d}" for d in delays) + " |")
-    print("|---|" + "|".join(["---:"] * len(delays)) + "|")
-    for t in dict.fromkeys(r["topology"] for r in runs):
-        print(f"| {t} | " + " | ".join(f"{r['P_total']:.4f}" for r in runs if r["topology"] == t) + " |")
+    print(delay(load(root, "comm-delay")))
 
 
 if __name__ == "__main__":
