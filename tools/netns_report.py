@@ -16,8 +16,8 @@ Zenoh framing and every message (poses, commands, truth, control plane, errors).
 next to the error payload the supervisor counted (summary.json ``bandwidth``), and each run's
 P_ind/P_form/P_total are checked against ``formation reference`` on the same config.
 
-    sudo .venv/bin/python tools/netns_report.py                  # topologies A and B, 10 s each
-    sudo .venv/bin/python tools/netns_report.py --topologies A B F --duration 20 --json report.json
+    .venv/bin/python tools/netns_report.py                  # as root: topologies A and B, 10 s each
+    .venv/bin/python tools/netns_report.py --topologies A B F --duration 20 --json report.json
 
 Needs root and ``ip netns``. Nothing leaves the machine: the subnet exists only inside the
 namespaces, which are removed at the end (also on errors and Ctrl-C).
@@ -28,6 +28,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -111,9 +112,28 @@ def _check_alive(procs):
 
 def measure(topologies=("A", "B"), duration=10.0, workdir=None, run_timeout=60.0, lab_prefix=None, log=print,
             mode="lockstep"):
-    """Run the distributed system in namespaces once per topology; returns the report dict."""
+    """Run the distributed system in namespaces once per topology; returns the report dict.
+
+    Configs, logs and run outputs go to ``workdir``; without one, to a temporary folder that is
+    removed at the end (also on errors).
+    """
+    if workdir is None:
+        tmp = Path(tempfile.mkdtemp(prefix="netns-report-"))
+        try:
+            report = _measure(topologies, duration, tmp, run_timeout, lab_prefix, log, mode)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        report["workdir"] = None
+        log("configs, logs and run outputs removed (keep them with --workdir D)")
+        return report
+    report = _measure(topologies, duration, workdir, run_timeout, lab_prefix, log, mode)
+    log(f"configs, logs and run outputs in {workdir}")
+    return report
+
+
+def _measure(topologies, duration, workdir, run_timeout, lab_prefix, log, mode):
     exe = formation_exe()
-    workdir = Path(workdir or tempfile.mkdtemp(prefix="netns-report-"))
+    workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     fleet = f"netns{os.getpid()}"
     report = {"machine": {"cores": os.cpu_count(), "kernel": platform.release(), "python": platform.python_version()},
@@ -178,7 +198,6 @@ def measure(topologies=("A", "B"), duration=10.0, workdir=None, run_timeout=60.0
     report["leftover_namespaces"] = [ns for ns in netns_lab.list_namespaces()
                                      if ns.startswith(lab.prefix)]
     report["elapsed_s"] = round(time.monotonic() - t_all, 2)
-    log(f"configs, logs and run outputs in {workdir}")
     _marginal(report)
     return report
 
@@ -304,7 +323,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--topologies", nargs="+", default=["A", "B"], help="presets, the first is the baseline")
     ap.add_argument("--duration", type=float, default=10.0, help="s of experiment time per run")
-    ap.add_argument("--workdir", default=None, help="where configs, logs and run outputs go (default: a temp dir)")
+    ap.add_argument("--workdir", default=None,
+                    help="keep configs, logs and run outputs in WORKDIR/m<n> (default: a temporary folder, removed)")
     ap.add_argument("--json", default=None, help="also write the report here")
     ap.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
                     help="realtime runs at the camera rate (30 Hz) in wall time; only lockstep must equal the reference")
