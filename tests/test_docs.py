@@ -150,15 +150,19 @@ def _docker_reason():
 
 
 def skip_reason(flags):
+    """Why a block cannot run here (None when it can): every unmet need, named."""
     if "run" not in flags:
         return f"marker without 'run': {sorted(flags)}"
+    why = []
     if "root" in flags and os.geteuid() != 0:
-        return "needs root"
-    if "slow" in flags and os.environ.get("FORMATION_DOCTEST_SLOW") != "1":
-        return "takes minutes: run with FORMATION_DOCTEST_SLOW=1"
+        why.append("needs root")
     if "docker" in flags:
-        return _docker_reason()
-    return None
+        no_docker = _docker_reason()
+        if no_docker:
+            why.append(f"needs a Docker engine ({no_docker})")
+    if "slow" in flags and os.environ.get("FORMATION_DOCTEST_SLOW") != "1":
+        why.append("takes minutes: run with FORMATION_DOCTEST_SLOW=1")
+    return "; ".join(why) or None
 
 
 def sandbox():
@@ -295,3 +299,29 @@ def test_message_sizes_are_stated_once():
             if re.search(r"\b\d{2,3}-byte\b", line):
                 bad.append(f"{path.name}:{n}: {line.strip()}")
     assert not bad, "quote the sizes from `python -m formation.wire` instead:\n" + "\n".join(bad)
+
+
+def _key_tree(text):
+    """``{"a", "b": {"c"}}`` (the README's notation for JSON keys) -> ``{"a": None, "b": {"c": None}}``."""
+    py = re.sub(r'"(\w+)"(?!\s*:)', r'"\1": None', text)
+    return eval(py, {"__builtins__": {}}, {"None": None})      # a literal of dicts, strings and None
+
+
+def _shape(obj, like):
+    """``obj``'s keys, as deep as ``like`` spells them out."""
+    if not isinstance(like, dict) or not isinstance(obj, dict):
+        return None
+    return {k: _shape(v, like.get(k)) for k, v in obj.items()}
+
+
+def test_stability_json_keys_are_the_documented_ones():
+    import json
+    text = (ROOT / "README.md").read_text()
+    m = re.search(r"`--json` prints\n`(\{.*?\})`", text, re.S)
+    assert m, "README: the `--json` key list is gone"
+    documented = _key_tree(m.group(1))
+    p = subprocess.run([str(VENV_BIN / "formation"), "stability", "--config", "experiments/paper-F.toml", "--json"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
+    assert _shape(got, documented) == documented
