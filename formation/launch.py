@@ -147,21 +147,30 @@ class Processes:
         return p.wait(timeout)
 
     def stop(self, grace=STOP_GRACE) -> dict:
-        """SIGTERM every group still running, wait up to ``grace`` s in all, SIGKILL the rest.
+        """Stop every child: SIGTERM to each group, SIGKILL to what is left after ``grace`` s.
 
-        Returns ``{name: returncode}``.
+        The first child started (the router, which the others connect to) is stopped last, once the
+        others have gone (each stage within ``grace`` s), so the clients close their sessions while
+        it is still up. Returns ``{name: returncode}``.
         """
-        procs = list(reversed(list(self.procs.items())))
-        for name, _ in procs:
+        names = list(self.procs)
+        codes = {}
+        for stage in (names[1:], names[:1]):
+            codes.update(self._stop_group(stage, grace))
+        return {n: codes[n] for n in names}
+
+    def _stop_group(self, names, grace):
+        for name in names:
             self.send(name, signal.SIGTERM)
         t_end = time.monotonic() + grace
         codes = {}
-        for name, p in procs:
+        for name in names:
             try:
-                codes[name] = p.wait(max(0.01, t_end - time.monotonic()))
+                codes[name] = self.procs[name].wait(max(0.01, t_end - time.monotonic()))
             except subprocess.TimeoutExpired:
                 codes[name] = None
-        for name, p in procs:
+        for name in names:
+            p = self.procs[name]
             try:
                 os.killpg(p.pid, signal.SIGKILL)     # what is left of the group, leader or not
             except (ProcessLookupError, PermissionError):
@@ -172,7 +181,7 @@ class Processes:
                 got = None
             if codes[name] is None:
                 codes[name] = got
-        return dict(reversed(list(codes.items())))
+        return codes
 
 
 class LocalFleet(Processes):

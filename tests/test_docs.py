@@ -239,9 +239,10 @@ def test_runnable_block(path, lineno, flags, opts, body):
     workdir = sandbox()
     try:
         cmds = commands(body)
+        port = str(launch.free_port())           # one free port for the whole block
         for cmd, expected in cmds:
             if "port" in opts:
-                cmd = cmd.replace(opts["port"], str(launch.free_port()))
+                cmd = cmd.replace(opts["port"], port)
             assert not re.search(r"(^|\s)sudo\s", cmd), f"{path.name}:{lineno}: root commands need no sudo here"
             script = cmd if expected is not None else "set -e\n" + cmd
             code, out, err = run_in(workdir, script, timeout)
