@@ -326,3 +326,19 @@ def test_stability_json_keys_are_the_documented_ones():
     assert p.returncode == 0, p.stderr
     got = json.loads(p.stdout)
     assert _shape(got, documented) == documented
+
+
+def test_wire_table_sizes_are_the_encoders():
+    """The bytes column of the README's key table is what the encoders produce (k < 128, m = 4)."""
+    import numpy as np
+    from formation import wire
+    run, z = wire.SAMPLE_RUN, np.zeros((4, 3))
+    want = {"pose": len(wire.encode_pose(run, 0, 1, (0.0, 0.0, 0.0), True, 0.0)),
+            "error": wire.error_size(run, 0),
+            "cmd": len(wire.encode_cmd(run, 0, 1, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0,) * 4, 0.0)),
+            "truth": len(wire.encode_truth(run, 0, z, z, [True] * 4, 0.0))}
+    text = (ROOT / "README.md").read_text()
+    got = {}
+    for key, size in re.findall(r"^\| `formation/<fleet>/(?:robot/<i>/)?(\w+)` \|.*\| (\d+)(?: \(m=4\))? \|$", text, re.M):
+        got[key] = int(size)
+    assert got == want
