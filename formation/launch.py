@@ -13,9 +13,10 @@ that has a Zenoh session open).
 ``formation run`` (:func:`run_system`) starts a router on a free loopback
 port, the tracker, one agent per robot and the supervisor, waits for the
 supervisor, then stops everything. It stops at once when any child dies: the
-supervisor is told to stop (it writes what it recorded), the run's summary
-gets ``error`` naming the child (e.g. ``agent 2 exited with signal SIGKILL``)
-and the exit status is 1. Ctrl-C or SIGTERM stop the run the same way (exit
+supervisor is told to stop (it writes what it recorded, within
+SUPERVISOR_GRACE), the tracker and agents are stopped at the same time, the
+run's summary gets ``error`` naming the child (e.g. ``agent 2 exited with
+signal SIGKILL``) and the exit status is 1. Ctrl-C or SIGTERM stop the run the same way (exit
 status 130). Role logs go to ``OUT/logs/<role>.log``.
 """
 from __future__ import annotations
@@ -34,7 +35,7 @@ from . import config as config_mod
 from . import results
 
 STOP_GRACE = 3.0            # s between SIGTERM and SIGKILL (formation run)
-SUPERVISOR_GRACE = 10.0     # s for a stopped supervisor to write what it recorded
+SUPERVISOR_GRACE = 60.0     # s for a stopped supervisor to write what it recorded (record, figures, summary)
 ROUTER_TIMEOUT = 10.0       # s for the router to accept connections
 POLL = 0.1                  # s between looks at the children
 
@@ -146,16 +147,18 @@ class Processes:
         p.send_signal(sig)
         return p.wait(timeout)
 
-    def stop(self, grace=STOP_GRACE) -> dict:
-        """Stop every child: SIGTERM to each group, SIGKILL to what is left after ``grace`` s.
+    def stop(self, grace=STOP_GRACE, only=None) -> dict:
+        """Stop every child (or those named in ``only``): SIGTERM to each group, SIGKILL to what is
+        left after ``grace`` s.
 
         The first child started (the router, which the others connect to) is stopped last, once the
         others have gone (each stage within ``grace`` s), so the clients close their sessions while
         it is still up. Returns ``{name: returncode}``.
         """
-        names = list(self.procs)
+        names = [n for n in self.procs if only is None or n in only]
+        first = next(iter(self.procs), None)
         codes = {}
-        for stage in (names[1:], names[:1]):
+        for stage in ([n for n in names if n != first], [n for n in names if n == first]):
             codes.update(self._stop_group(stage, grace))
         return {n: codes[n] for n in names}
 
@@ -284,6 +287,8 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
         why = f"{role_label(name)} {exit_text(code)}"
         print(f"formation run: error: {why} (see {system.log_path(name)}); stopping everything",
               file=stream, flush=True)
+        sup.send_signal(signal.SIGTERM)             # it stops recording and writes what it has
+        system.stop(only=[n for n in system.procs if n not in ("router", "supervisor")])
         _stop_supervisor(sup, signal.SIGTERM)
         mark_stopped(out_dir, why, t_all_alive - 1.0)
         return 1
