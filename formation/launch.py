@@ -209,9 +209,10 @@ class LocalFleet(Processes):
         return self.spawn(f"agent{i}", formation_argv("agent", "--id", i, "--connect", self.endpoint,
                                                       "--fleet", self.fleet))
 
-    def supervisor_argv(self, config, out, wait=30):
+    def supervisor_argv(self, config, out, wait=30, mcap=False, foxglove=None):
         return formation_argv("supervisor", "--config", config, "--out", out, "--connect", self.endpoint,
-                              "--fleet", self.fleet, "--wait", wait)
+                              "--fleet", self.fleet, "--wait", wait, *(["--mcap"] if mcap else []),
+                              *(["--foxglove", foxglove] if foxglove else []))
 
 
 def robots_needed(path) -> tuple[int, dict]:
@@ -252,7 +253,7 @@ def mark_stopped(out_dir, why, since):
         results.write_summary(os.path.dirname(path), s)
 
 
-def run_system(config_path, out_dir, stream=sys.stderr) -> int:
+def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None) -> int:
     """Launch everything for a run or sweep file; returns the exit status."""
     m, cfg = robots_needed(config_path)
     results.prepare_out(out_dir)
@@ -268,7 +269,8 @@ def run_system(config_path, out_dir, stream=sys.stderr) -> int:
         system = LocalFleet(os.path.join(out_dir, "logs"), m, fleet)
         print(f"formation run: router {system.endpoint}, tracker, {m} agent(s), supervisor "
               f"(logs in {system.log_dir})", file=stream, flush=True)
-        sup = system.spawn("supervisor", system.supervisor_argv(config_path, out_dir), log=False)
+        sup = system.spawn("supervisor", system.supervisor_argv(config_path, out_dir, mcap=mcap, foxglove=foxglove),
+                           log=False)
         t_all_alive = time.time()
         while sup.poll() is None:
             if interrupted:
@@ -311,13 +313,16 @@ def _stop_supervisor(sup, sig):
 
 
 def main(args):
+    if args.foxglove:
+        from . import live
+        live.parse_address(args.foxglove)      # a bad address fails before anything starts
     try:
-        return run_system(args.config, args.out)
+        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove)
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
 
 
-def run_sweep(config_path, out_dir):
+def run_sweep(config_path, out_dir, mcap=False):
     """``formation sweep`` on the distributed system: the supervisor runs every spec."""
-    return run_system(config_path, out_dir)
+    return run_system(config_path, out_dir, mcap=mcap)
