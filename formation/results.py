@@ -127,7 +127,9 @@ def summarize(rec: Record, sc: Scenario, **extra) -> dict:
         "config": sc.cfg,
     }
     out.update(extra)
-    out.setdefault("total_time_s", out.get("wall_time_s"))
+    out.setdefault("wall_time_s", None)         # not timed by this caller
+    out.setdefault("frames_per_s", None)
+    out.setdefault("total_time_s", out["wall_time_s"])
     return finish_summary(out)
 
 

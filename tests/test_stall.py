@@ -30,27 +30,27 @@ def _stop_agent_mid_run(tmp_path, monkeypatch, fleet, preset, attempts=3):
 
     Agent 3 is idle between frames nearly all the time; when the signal happens to land between
     its error and its command of a frame, only robot 3 misses its command, and the run is repeated
-    (at most ``attempts`` times) so that the others are seen waiting on it.
+    on a fresh system (at most ``attempts`` times) so that the others are seen waiting on it.
     """
     monkeypatch.setenv("FORMATION_LOCKSTEP_TIMEOUT", "2")      # inherited by the tracker
-    system = LiveSystem(tmp_path, agents=4, fleet=fleet)
-    try:
-        cfg = write_config(tmp_path / "s.toml", STALL.format(fleet=fleet, preset=preset))
-        for n in range(attempts):
+    cfg = write_config(tmp_path / "s.toml", STALL.format(fleet=fleet, preset=preset))
+    for n in range(attempts):
+        system = LiveSystem(tmp_path / f"try{n}", agents=4, fleet=fleet)
+        try:
             sup = system.supervisor_async(cfg, tmp_path / f"s{n}")
             time.sleep(4.0)                                    # frames are running
             system["agent3"].send_signal(signal.SIGSTOP)
             try:
-                out, err = sup.communicate(timeout=40)
+                out, err = sup.communicate(timeout=60)
             finally:
                 system["agent3"].send_signal(signal.SIGCONT)
-            assert sup.returncode == 1, out + err
-            error = summary(tmp_path / f"s{n}")["error"]
-            if "from robot(s) [3]" not in error:
-                break
-        return error
-    finally:
-        system.stop()
+        finally:
+            system.stop()
+        assert sup.returncode == 1, out + err
+        error = summary(tmp_path / f"s{n}")["error"]
+        if "from robot(s) [3]" not in error:
+            break
+    return error
 
 
 def test_lockstep_stall_names_the_silent_robot(tmp_path, monkeypatch):

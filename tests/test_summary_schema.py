@@ -41,7 +41,8 @@ def test_reference_and_distributed_write_one_schema(tmp_path):
 
 def test_every_key_is_documented_in_the_readme():
     text = (ROOT / "README.md").read_text()
-    outputs = text[text.index("## Outputs"):text.index("## Wire format")]
+    start = text.index("\n## Outputs")
+    outputs = text[start:text.index("\n## ", start + 1)]
     documented = set(re.findall(r"`([A-Za-z_]+)`", outputs))
     missing = [k for k in results.SUMMARY_SCHEMA if k not in documented]
     assert not missing, f"README's Outputs section does not name {missing}"
