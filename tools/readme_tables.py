@@ -2,8 +2,9 @@
 
     .venv/bin/python tools/readme_tables.py [results]
 
-Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json. tests/test_docs.py renders
-the same tables (with the reference runner) and checks the README's against them.
+Reads results/{scenario1,scenario2,comm-share,comm-delay}/sweep.json, and comm-event and
+comm-event-noise when present. tests/test_docs.py renders the same tables (with the reference
+runner) and checks the README's against them.
 """
 import json
 import os
@@ -59,14 +60,38 @@ def delay(runs):
 
 
 def render(runs, kind, axis=None):
-    """The table of one sweep: ``kind`` is wide, simple or delay."""
+    """The table of one sweep: ``kind`` is wide, simple, delay or event."""
     if kind == "wide":
         return wide(runs)
     if kind == "simple":
         return simple(runs, axis)
     if kind == "delay":
         return delay(runs)
+    if kind == "event":
+        return event(runs)
     raise ValueError(f"unknown table kind {kind!r}")
+
+
+def sharing_label(r):
+    if r.get("trigger") != "event":
+        return f"periodic n = {r['share_every']}"
+    label = f"event c0 = {1000 * r['event_c0']:g} mm"
+    if r.get("event_c1"):
+        label += f" + {100 * r['event_c1']:g} cm·e^(−{r['event_alpha']:g} t)"
+    return label
+
+
+def event(runs):
+    """Periodic against event-triggered sharing: published fraction, indicators, error and marker bytes."""
+    out = ["| topology | sharing | sent | P_ind | P_form | P_total | error B/s | + markers B/s |",
+           "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        bw = r["bandwidth"]
+        pf = r.get("published_fraction")
+        out.append(f"| {r['topology']} | {sharing_label(r)} | {'-' if pf is None else f'{100 * pf:.1f}%'} | "
+                   + " | ".join(f"{r[k]:.4f}" for k in ("P_ind", "P_form", "P_total"))
+                   + f" | {bw['error_delivered_bytes_per_s']:.0f} | {bw.get('hold_delivered_bytes_per_s', 0):.0f} |")
+    return "\n".join(out)
 
 
 def main():
@@ -79,6 +104,10 @@ def main():
     print(simple(load(root, "comm-share"), "share_every"))
     print("\n## comm-delay (P_total)\n")
     print(delay(load(root, "comm-delay")))
+    for name in ("comm-event", "comm-event-noise"):
+        if os.path.exists(os.path.join(root, name, "sweep.json")):
+            print(f"\n## {name}\n")
+            print(event(load(root, name)))
 
 
 if __name__ == "__main__":
