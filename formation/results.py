@@ -152,6 +152,7 @@ def summarize(rec: Record, sc: Scenario, **extra) -> dict:
         "config": sc.cfg,
     }
     out.update(extra)
+    out.setdefault("mode", "reference")
     out.setdefault("wall_time_s", None)         # not timed by this caller
     out.setdefault("frames_per_s", None)
     out.setdefault("total_time_s", out["wall_time_s"])

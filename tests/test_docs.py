@@ -337,8 +337,11 @@ def test_wire_table_sizes_are_the_encoders():
             "error": wire.error_size(run, 0),
             "cmd": len(wire.encode_cmd(run, 0, 1, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0,) * 4, 0.0)),
             "truth": len(wire.encode_truth(run, 0, z, z, [True] * 4, 0.0))}
+    want["hold marker"] = wire.hold_size(run, 0)
     text = (ROOT / "README.md").read_text()
     got = {}
-    for key, size in re.findall(r"^\| `formation/<fleet>/(?:robot/<i>/)?(\w+)` \|.*\| (\d+)(?: \(m=4\))? \|$", text, re.M):
-        got[key] = int(size)
+    for row in re.findall(r"^\| `formation/<fleet>/.*\| \d+(?: \(m=4\))? \|$", text, re.M):
+        key = re.match(r"\| `formation/<fleet>/(?:robot/<i>/)?(\w+)`", row).group(1)
+        size = int(re.search(r"\| (\d+)(?: \(m=4\))? \|$", row).group(1))
+        got["hold marker" if "hold marker" in row else key] = size
     assert got == want
