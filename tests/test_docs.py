@@ -33,7 +33,6 @@ import os
 import re
 import shlex
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -175,24 +174,27 @@ def sandbox():
 
 
 def run_in(workdir, script, timeout):
-    """Run ``script`` with bash in its own process group; everything it started is killed after."""
+    """Run ``script`` with bash in its own process group; everything it started is stopped after.
+
+    Output goes to files, not pipes, so a background job of the block that is slow to exit cannot
+    hold the test: bash is waited for, then the whole group gets SIGTERM and, after 3 s, SIGKILL.
+    """
     env = dict(os.environ, PATH=f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}", OPENBLAS_NUM_THREADS="1",
                PYTHONUNBUFFERED="1")
     procs = launch.Processes(cwd=workdir)
-    p = procs.spawn("block", ["bash", "-c", script], log=False, env=env, stdout=subprocess.PIPE,
-                    stderr=subprocess.PIPE, text=True)
+    out_path, err_path = Path(workdir) / ".doctest-stdout", Path(workdir) / ".doctest-stderr"
+    with open(out_path, "w") as out_f, open(err_path, "w") as err_f:
+        p = procs.spawn("block", ["bash", "-c", script], log=False, env=env, stdout=out_f, stderr=err_f)
     try:
-        out, err = p.communicate(timeout=timeout)
+        code = p.wait(timeout)
     except subprocess.TimeoutExpired:
-        procs.stop(grace=1.0)
-        out, err = p.communicate()
-        raise AssertionError(f"did not finish within {timeout} s:\n{script}\n{out[-2000:]}\n{err[-2000:]}")
+        code = None
     finally:
-        try:
-            os.killpg(p.pid, signal.SIGKILL)        # background jobs of the block
-        except (ProcessLookupError, PermissionError):
-            pass
-    return p.returncode, out, err
+        procs.stop(grace=3.0)                        # background jobs of the block, the whole group
+    out, err = out_path.read_text(errors="replace"), err_path.read_text(errors="replace")
+    if code is None:
+        raise AssertionError(f"did not finish within {timeout} s:\n{script}\n{out[-2000:]}\n{err[-2000:]}")
+    return code, out, err
 
 
 def _words(line):
