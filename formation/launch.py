@@ -190,15 +190,18 @@ class Processes:
 class LocalFleet(Processes):
     """A router on a free loopback port, the tracker and agents 1..m, started with the role commands."""
 
-    def __init__(self, log_dir, agents, fleet, cwd=None):
+    def __init__(self, log_dir, agents, fleet, cwd=None, keys=None):
+        """``keys``: a folder made by ``formation keys``; every role then speaks mutual TLS."""
         super().__init__(log_dir, cwd)
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{'tls' if keys else 'tcp'}/127.0.0.1:{self.port}"
         self.fleet = fleet
+        self.keys = ["--keys", str(keys)] if keys else []
         try:
-            router = self.spawn("router", formation_argv("router", "--listen", self.endpoint))
+            router = self.spawn("router", formation_argv("router", "--listen", self.endpoint, *self.keys))
             wait_port(self.port, ROUTER_TIMEOUT, router)
-            self.spawn("tracker", formation_argv("tracker", "--connect", self.endpoint, "--fleet", fleet))
+            self.spawn("tracker", formation_argv("tracker", "--connect", self.endpoint, "--fleet", fleet,
+                                                 *self.keys))
             for i in range(1, agents + 1):
                 self.add_agent(i)
         except BaseException:
@@ -207,11 +210,11 @@ class LocalFleet(Processes):
 
     def add_agent(self, i):
         return self.spawn(f"agent{i}", formation_argv("agent", "--id", i, "--connect", self.endpoint,
-                                                      "--fleet", self.fleet))
+                                                      "--fleet", self.fleet, *self.keys))
 
     def supervisor_argv(self, config, out, wait=30, mcap=False, foxglove=None):
         return formation_argv("supervisor", "--config", config, "--out", out, "--connect", self.endpoint,
-                              "--fleet", self.fleet, "--wait", wait, *(["--mcap"] if mcap else []),
+                              "--fleet", self.fleet, "--wait", wait, *self.keys, *(["--mcap"] if mcap else []),
                               *(["--foxglove", foxglove] if foxglove else []))
 
 
@@ -253,11 +256,26 @@ def mark_stopped(out_dir, why, since):
         results.write_summary(os.path.dirname(path), s)
 
 
-def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None) -> int:
-    """Launch everything for a run or sweep file; returns the exit status."""
+def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=None, secure=False) -> int:
+    """Launch everything for a run or sweep file; returns the exit status.
+
+    ``secure``: throwaway keys (removed afterwards) and every role over mutual TLS.
+    """
     m, cfg = robots_needed(config_path)
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
+    keys_dir = None
+    if secure:
+        import shutil
+        import tempfile
+
+        from . import security
+        keys_dir = tempfile.mkdtemp(prefix="formation-keys-")
+        try:
+            security.make_keys(keys_dir, m)
+        except BaseException:
+            shutil.rmtree(keys_dir, ignore_errors=True)
+            raise
     interrupted = []
 
     def on_signal(signum, _frame):
@@ -266,9 +284,10 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     system = None
     try:
-        system = LocalFleet(os.path.join(out_dir, "logs"), m, fleet)
+        system = LocalFleet(os.path.join(out_dir, "logs"), m, fleet, keys=keys_dir)
         print(f"formation run: router {system.endpoint}, tracker, {m} agent(s), supervisor "
-              f"(logs in {system.log_dir})", file=stream, flush=True)
+              f"(logs in {system.log_dir}){', mutual TLS with throwaway keys' if secure else ''}",
+              file=stream, flush=True)
         sup = system.spawn("supervisor", system.supervisor_argv(config_path, out_dir, mcap=mcap, foxglove=foxglove),
                            log=False)
         t_all_alive = time.time()
@@ -299,6 +318,9 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
             system.stop()
         for s, h in old.items():
             signal.signal(s, h)
+        if keys_dir:
+            import shutil
+            shutil.rmtree(keys_dir, ignore_errors=True)
 
 
 def _stop_supervisor(sup, sig):
@@ -317,12 +339,13 @@ def main(args):
         from . import live
         live.parse_address(args.foxglove)      # a bad address fails before anything starts
     try:
-        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove)
+        return run_system(args.config, args.out, mcap=args.mcap, foxglove=args.foxglove,
+                          secure=getattr(args, "secure", False))
     except RuntimeError as exc:
         print(f"formation run: error: {exc}", file=sys.stderr)
         return 1
 
 
-def run_sweep(config_path, out_dir, mcap=False):
+def run_sweep(config_path, out_dir, mcap=False, secure=False):
     """``formation sweep`` on the distributed system: the supervisor runs every spec."""
-    return run_system(config_path, out_dir, mcap=mcap)
+    return run_system(config_path, out_dir, mcap=mcap, secure=secure)

@@ -104,15 +104,19 @@ class Supervisor:
             self.replies.setdefault(who, {})[msg.get("op")] = msg
         elif tag == "truth":
             try:
-                k, q, z, ok, _ts = wire.decode_truth(payload, self.run, self.recorder.sc.m)
+                k, q, z, ok, _ts, c, ca = wire.decode_truth(payload, self.run, self.recorder.sc.m)
             except wire.Reject as r:
                 self.reject(str(r))
                 return tag
-            why = self.recorder.on_truth(k, q, z, ok)
+            rec = self.recorder
+            why = rec.on_truth(k, q, z, ok, c, ca)
             if why:
                 self.reject(why)
-            elif self.live is not None:
-                self.live.on_truth(self.recorder.rec, k, self.events)
+            if why != "stale" and self.live is not None:
+                self.live.on_truth(rec.rec, k, self.events)
+                for i in range(rec.sc.m):            # commands that came before their frame's truth
+                    if rec.have_cmd[k, i]:
+                        self.live.on_cmd(rec.rec, i, k)
         elif tag == "cmd":
             try:
                 i, k, v, w, p, x, _ts = wire.decode_cmd_on(key, payload, self.run, self.recorder.sc.m)
@@ -122,7 +126,7 @@ class Supervisor:
             why = self.recorder.on_cmd(i, k, v, w, p, x)
             if why:
                 self.reject(why)
-            elif self.live is not None:
+            if why != "stale" and self.live is not None:
                 self.live.on_cmd(self.recorder.rec, i, k)
         return tag
 
@@ -314,6 +318,7 @@ class Supervisor:
             "rejected_by_reason": rejected,
             "rejected_by_process": by_who,
             "lost_messages": int(sum(s.get("lost", 0) for s in agent_stats.values())),
+            "commands_not_as_applied": self.recorder.cmd_not_applied,
             "tracker": {k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
                                                   "perturbations_applied", "loop_wall_s") if k in done},
             "events": self.events,
@@ -340,7 +345,7 @@ def main(args):
         cfgs = [cfg]
     fleet = _override_fleet(cfgs, getattr(args, "fleet", None))
     results.prepare_out(args.out)
-    session = node.open_session(connect=args.connect)
+    session = node.open_session(connect=args.connect, keys=getattr(args, "keys", None), name="supervisor")
     sup = None
     try:
         sup = Supervisor(session, fleet)

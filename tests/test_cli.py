@@ -86,7 +86,7 @@ def test_documented_variables_are_the_ones_the_parser_reads():
     table = dict(_env_table())
     assert table == {"--listen": "FORMATION_LISTEN", "--connect": "FORMATION_CONNECT", "--fleet": "FORMATION_FLEET",
                      "--id": "FORMATION_ID", "--config": "FORMATION_CONFIG", "--out": "FORMATION_OUT",
-                     "--wait": "FORMATION_WAIT_ALIVE"}
+                     "--wait": "FORMATION_WAIT_ALIVE", "--keys": "FORMATION_KEYS"}
     # every variable a --help names is in the table, and no other flag has one
     named = set()
     for c in SUBCOMMANDS:
