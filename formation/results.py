@@ -99,6 +99,7 @@ SUMMARY_SCHEMA = {
     "rejected_by_reason": ("{reason: count}", (NA, {})),
     "rejected_by_process": ("{'role id': {reason: count}}", (NA, {})),
     "lost_messages": ("error messages lost by the emulated loss", None),
+    "commands_not_as_applied": ("command messages that differ from what the tracker applied", (NA, 0)),
     "tracker": ("the tracker's report: late frames, missing commands, watchdog stops, perturbations",
                 (NA, None)),
     "events": ("what happened during the run (participants lost, ...)", (NA, [])),

@@ -279,7 +279,7 @@ def size_statement(m=4, run=SAMPLE_RUN) -> str:
         f"error  {steps[0][1]} B for k < 128, {err}",
         f"hold   {hold_size(run, 0)} B (k < 128): the marker an event-triggered robot sends instead, in lockstep",
         f"cmd    {len(encode_cmd(run, 0, 1, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0,) * 4, 0.0))} B (k < 128)",
-        f"truth  {len(encode_truth(run, 0, z, z, [True] * m, 0.0))} B (k < 128, m = {m})",
+        f"truth  {len(encode_truth(run, 0, z, z, [True] * m, 0.0, np.zeros((m, 2)), [True] * m))} B (k < 128, m = {m})",
     ])
 
 

@@ -338,7 +338,7 @@ def test_wire_table_sizes_are_the_encoders():
     want = {"pose": len(wire.encode_pose(run, 0, 1, (0.0, 0.0, 0.0), True, 0.0)),
             "error": wire.error_size(run, 0),
             "cmd": len(wire.encode_cmd(run, 0, 1, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0,) * 4, 0.0)),
-            "truth": len(wire.encode_truth(run, 0, z, z, [True] * 4, 0.0))}
+            "truth": len(wire.encode_truth(run, 0, z, z, [True] * 4, 0.0, np.zeros((4, 2)), [True] * 4))}
     want["hold marker"] = wire.hold_size(run, 0)
     text = (ROOT / "README.md").read_text()
     got = {}
