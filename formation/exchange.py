@@ -218,8 +218,9 @@ class InProcessDelivery:
     """The exchange inside one process (the reference): every robot's xi(k) is in memory.
 
     Counts what the distributed runtime counts: messages and payload bytes published, and
-    per edge the messages and bytes delivered by the wanted frames (not lost); hold markers
-    (event trigger, lockstep) apart.
+    per edge the messages and bytes delivered by the wanted frames (not lost), the published
+    messages of the wanted frames that the emulated loss dropped (``lost_msgs``, as the agents
+    count them); hold markers (event trigger, lockstep) apart.
     """
 
     def __init__(self, table: NeighbourErrors, holds=False):
@@ -229,6 +230,7 @@ class InProcessDelivery:
         self.last = -1
         self.published_msgs = 0
         self.published_bytes = 0
+        self.lost_msgs = 0
         n = len(table.receivers)
         self.link_msgs = np.zeros(n, np.int64)
         self.link_bytes = np.zeros(n, np.int64)
@@ -263,6 +265,7 @@ class InProcessDelivery:
             sent, sent_pub = self.history[s]
             on_edge = sent_pub[t.senders]
             arrive = t.take(slice(None), s, sent[t.senders], on_edge)
+            self.lost_msgs += int((on_edge & ~arrive).sum())
             self.link_msgs += arrive
             self.link_bytes += arrive * self._size(s)
             if self.holds:
@@ -315,6 +318,11 @@ class WireDelivery:
         if self.realtime:
             self._count(e, xi is None, size, +1)     # realtime: delivered on arrival
         return None
+
+    def seen(self, j, k) -> bool:
+        """Neighbour j's message of frame k was taken or is buffered already (a repeat)."""
+        e = self.edge_of.get(j)
+        return e is not None and (k <= self.table.used[e] or k in self.buf[e])
 
     def _count(self, e, hold, size, sign):
         if hold:

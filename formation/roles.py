@@ -14,9 +14,23 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+_ENDPOINT = re.compile(r"^[A-Za-z0-9_-]+/\S+$")
+
+
+def check_endpoints(args):
+    """Every ``--listen``/``--connect`` endpoint is ``<protocol>/<address>`` (ConfigError otherwise)."""
+    from .config import ConfigError
+    for flag in ("listen", "connect"):
+        for e in getattr(args, flag, None) or []:
+            if not _ENDPOINT.match(e):
+                raise ConfigError(f"--{flag}: {e!r} is not an endpoint: write <protocol>/<address>, "
+                                  f"e.g. tcp/127.0.0.1:7447")
 
 
 def _endpoints(text):
@@ -136,6 +150,8 @@ def add_parsers(sub):
     _required(s, "--config", "FORMATION_CONFIG", help="run or sweep configuration (TOML)")
     _required(s, "--out", "FORMATION_OUT", help="output folder")
     _connect(s)
+    s.add_argument("--fleet", default=os.environ.get("FORMATION_FLEET") or None,
+                   help="key namespace; overrides [experiment] fleet of the config [FORMATION_FLEET]")
     _keys(s, "`supervisor`")
     s.add_argument("--wait", type=float, default=float(os.environ.get("FORMATION_WAIT_ALIVE", "60")),
                    help="seconds to wait for the tracker and agents to be alive [FORMATION_WAIT_ALIVE, default 60]")

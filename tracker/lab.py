@@ -13,6 +13,7 @@ import numpy as np
 
 from formation import config, scenario, unicycle
 from formation.camera import Camera
+from formation.config import ConfigError
 from formation.scenario import Scenario
 
 #: realtime: a robot whose last command is older than this (s) is stopped.
@@ -21,8 +22,13 @@ COMMAND_TIMEOUT = 0.5
 
 def perturbations_from(items, sc: Scenario):
     """Perturbation objects from the config form ``{t, robot, offset|pose}``, validated as the
-    config's ``[[perturbation]]`` is (a ConfigError names the entry at fault)."""
-    return scenario.perturbations(config.perturbations(items, sc.m), sc.dt)
+    config's ``[[perturbation]]`` is (a ConfigError names the entry at fault), and within the run."""
+    entries = config.perturbations(items, sc.m)
+    end = sc.frames * sc.dt
+    for p in entries:
+        if p["t"] > end:
+            raise ConfigError(f"perturbation.t: {p['t']!r} s (robot {p['robot']}) is after the run ends ({end:g} s)")
+    return scenario.perturbations(entries, sc.dt)
 
 
 class Lab:
