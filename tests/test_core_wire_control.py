@@ -27,6 +27,26 @@ def test_run_messages_round_trip_and_reject_junk():
             wire.decode_run(msgpack.packb(bad))
 
 
+def test_stall_question_and_waiting_answer():
+    msg = wire.decode_run(wire.encode_stall("abcd", 130))
+    assert msg == ("stall", "abcd", None, None, None) and msg.k == 130
+    assert wire.decode_run(wire.encode_start("abcd")).k is None
+    for bad in ({"r": "a", "op": "stall"}, {"r": "a", "op": "stall", "k": -1}, {"r": "a", "op": "stall", "k": 1.0}):
+        with pytest.raises(wire.Reject):
+            wire.decode_run(msgpack.packb(bad))
+    ans = wire.decode_stats(wire.encode_stats("r1", "waiting", IDENT, k=130, on=[1, 3]), "f/stats/agent/2")
+    assert (ans["op"], ans["k"], ans["on"]) == ("waiting", 130, [1, 3])
+    for fields in ({"k": 130}, {"on": [1]}, {"k": 130, "on": [-1]}, {"k": "x", "on": []}):
+        with pytest.raises(wire.Reject):
+            wire.decode_stats(msgpack.packb({"r": "r1", "op": "waiting", **IDENT, **fields}))
+    done = wire.decode_stats(wire.encode_stats("r1", "done", dict(IDENT, role="tracker", id=0),
+                                               waiting_robots={"1": [3], "2": []}))
+    assert done["waiting_robots"] == {"1": [3], "2": []}
+    with pytest.raises(wire.Reject):
+        wire.decode_stats(msgpack.packb({"r": "r1", "op": "done", **dict(IDENT, role="tracker", id=0),
+                                         "waiting_robots": {"1": ["x"]}}))
+
+
 def test_perturb_decoder_rejects_unhashable_seq():
     assert wire.decode_perturb(wire.encode_perturb("r1", "s1", [{"t": 0.0}])) == ("r1", "s1", [{"t": 0.0}])
     for bad in ({"r": "r1", "op": "perturb", "seq": [1], "list": []},

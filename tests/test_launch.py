@@ -76,7 +76,9 @@ def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path):
     # frames: what was recorded, not what was planned
     assert s["frames_planned"] == 18000
     assert s["frames"] == int(np.isfinite(rec["pose_true"]).all(axis=(1, 2)).sum())
-    assert recorded <= s["frames"] < 18000
+    # the truth of frame k follows its commands (the tracker sends it once they are in): at the stop the
+    # commands of the frame in flight may be recorded without its truth, or its truth without some commands
+    assert abs(recorded - s["frames"]) <= 1 and s["frames"] < 18000
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
