@@ -24,6 +24,7 @@ class Record:
     zeta: np.ndarray         # (l, m) compensator state at frame k
     published_msgs: int = 0
     published_bytes: int = 0
+    lost_msgs: int = 0                     # error messages lost by the emulated loss
     link_msgs: np.ndarray | None = None    # (E,) error messages delivered per edge
     link_bytes: np.ndarray | None = None   # (E,) payload bytes delivered per edge
     published_frames: np.ndarray | None = None   # (m,) frames at which each robot published its error

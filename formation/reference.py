@@ -2,7 +2,9 @@
 
 :func:`run` is one configuration through :func:`formation.simulation.run` (the exact loop,
 driving the processes' own logic), timed, with the summary the supervisor would write
-(:meth:`formation.supervisor.recorder.Recorder.summary`, ``mode = "reference"``).
+(:meth:`formation.supervisor.recorder.Recorder.summary`, ``mode = "reference"``; the keys of
+:data:`formation.results.SUMMARY_SCHEMA`): ``wall_time_s`` the frame loop, ``frames_per_s``,
+``total_time_s`` the whole call (scenario build and summary included).
 """
 from __future__ import annotations
 
@@ -14,12 +16,14 @@ from .sweep import run_dirs
 
 def run(cfg, progress=None):
     """One resolved configuration: ``(summary, record)``. ``progress(k, l)`` now and then."""
+    t_all = time.perf_counter()
     sc = scenario.build(cfg)
     t0 = time.perf_counter()
     recorder = simulation.run(sc, progress=progress)
     wall = time.perf_counter() - t0
     summary = recorder.summary(mode="reference", wall_time_s=wall,
-                               frames_per_s=sc.frames / wall if wall > 0 else None)
+                               frames_per_s=sc.frames / wall if wall > 0 else None,
+                               total_time_s=time.perf_counter() - t_all)
     return summary, recorder.rec
 
 

@@ -1,9 +1,9 @@
 """Run outputs (docs/design.md, "Outputs"): summary.json, the per-frame record and figures.
 
-``OUT/summary.json``: ``P_ind``, ``P_form``, ``P_total``, ``frames``, ``per_robot``
-(each robot's RMS term of P_ind), ``per_pair`` (each pair's term of P_form),
-``bandwidth`` (error payloads and, apart, event-trigger hold markers), ``published_fraction``
-(per robot and in total: frames at which an error was published), ``latency_ms``, ``rejected_messages``, ``config`` and more.
+``OUT/summary.json``: the keys of :data:`SUMMARY_SCHEMA`, the same for the reference
+and the distributed runs: among them ``bandwidth`` (error payloads and, apart, event-trigger
+hold markers) and ``published_fraction`` (per robot and in total: frames at which an error was
+published).
 ``OUT/record.npz``: the arrays of :class:`formation.record.Record`.
 ``OUT/frames.csv``: the same, one row per frame and robot (small runs only).
 ``OUT/paths.png``, ``OUT/errors.png``: paths against references, errors over time.
@@ -71,13 +71,78 @@ def per_pair_terms(m, per_pair) -> dict | None:
     return {f"{i + 1}-{j + 1}": float(x) for (i, j), x in zip(zip(*np.triu_indices(m, 1)), per_pair)}
 
 
+# The one schema of summary.json, written by `formation reference` (and the reference sweep runner)
+# and by the supervisor of the distributed runs: key -> (what it is, its value in the reference).
+# A value of NA marks a key that has no meaning for the in-process reference; there it is the
+# default shown (null or empty). Both writers go through finish_summary, and a test checks that
+# their key sets equal SUMMARY_SCHEMA's.
+NA = "no meaning in the reference"
+SUMMARY_SCHEMA = {
+    "P_ind": ("sum of the robots' RMS tracking errors (m)", None),
+    "P_form": ("sum of the pairs' RMS formation errors (m)", None),
+    "P_total": ("mu_ind P_ind + mu_form P_form", None),
+    "frames": ("frames recorded (the truth of that many frames is in the record; with no truth, "
+               "frames with a command)", None),
+    "frames_planned": ("l = round(duration * camera_rate), the frames the run was to have", None),
+    "robots": ("m", None),
+    "frame_period": ("s, 1 / camera_rate", None),
+    "per_robot": ("each robot's RMS term of P_ind", None),
+    "per_pair": ("{'i-j': term} of P_form, or null past 64 robots", None),
+    "missing_frames": ("{robot: frames without its command}; empty when complete", None),
+    "complete": ("every frame of every robot recorded, nothing failed, lost or rejected", None),
+    "degraded": ("why the run is not clean and complete, one reason per entry; empty when it is",
+                 ("empty: the reference loses nothing", [])),
+    "mode": ("lockstep, realtime, or reference", None),
+    "run_id": ("the run's id on the wire", (NA, None)),
+    "error": ("why the run failed or stopped; null when it succeeded", None),
+    "topology": ("{label, edges}", None),
+    "bandwidth": ("error exchange per second of experiment time", None),
+    "published_fraction": ("{per_robot, total}: fraction of frames at which an error was published", None),
+    "latency_ms": ("{pose_to_command, error_delivery} percentiles", (NA, None)),
+    "rejected_messages": ("messages counted and dropped", (NA, 0)),
+    "rejected_by_reason": ("{reason: count}", (NA, {})),
+    "rejected_by_process": ("{'role id': {reason: count}}", (NA, {})),
+    "lost_messages": ("error messages lost by the emulated loss", None),
+    "commands_not_as_applied": ("command messages that differ from what the tracker applied", (NA, 0)),
+    "tracker": ("the tracker's report: late frames, missing commands, watchdog stops, perturbations",
+                (NA, None)),
+    "events": ("what happened during the run (participants lost, ...)", (NA, [])),
+    "processes": ("role, id, pid and host of every participant", (NA, [])),
+    "truth": ("where the true poses come from: the simulated lab, or none (arena.source = \"ros2\")", None),
+    "bridge": ("the ROS 2 bridge's report (ROS 2 runs only)", (NA, None)),
+    "reliability": ("truth frames and commands recovered, repeats dropped, frames re-sent, rejoined robots",
+                    (NA, None)),
+    "wall_time_s": ("s of wall time of the frame loop", None),
+    "total_time_s": ("s of wall time of the whole run, set-up and outputs included", None),
+    "frames_per_s": ("frames / wall_time_s; null for a failed run", None),
+    "config": ("the fully resolved configuration", None),
+}
+
+
+def finish_summary(fields: dict) -> dict:
+    """``fields`` in the order of SUMMARY_SCHEMA, with the keys that have no value filled in
+    (null or empty, as the schema says); keys outside the schema are kept, at the end."""
+    out = {}
+    for key, (_what, na) in SUMMARY_SCHEMA.items():
+        if key in fields:
+            out[key] = fields[key]
+        elif na is not None:
+            out[key] = na[1]
+        else:
+            raise KeyError(f"summary: no value for {key!r}")
+    out.update({k: v for k, v in fields.items() if k not in out})
+    return out
+
+
 def summarize(rec: Record, sc: Scenario, present=None, **extra) -> dict:
-    """The summary dict of a recorded run, for ``formation reference`` and the supervisor alike.
+    """The summary of a recorded run (all SUMMARY_SCHEMA keys), for ``formation reference`` and the
+    supervisor alike.
 
     ``present`` ``(l, m)`` bool marks the robot-frames recorded (None: all, as in the reference);
     the indicators are then computed over the frames present (:mod:`formation.indicators`) and
-    ``missing_frames`` counts the others per robot. The bandwidth comes from the record's
-    counters. ``extra`` keys are added as given (and win).
+    ``missing_frames`` counts the others per robot. The bandwidth and the lost messages come from
+    the record's counters. ``extra`` keys are added as given (and win); ``frames`` defaults to the
+    record's length, ``mode`` to ``"reference"`` and the timings to null (not timed).
     """
     e = sc.cfg["experiment"]
     pind, per_robot = indicators.p_ind(rec.xi, present)
@@ -88,23 +153,29 @@ def summarize(rec: Record, sc: Scenario, present=None, **extra) -> dict:
         "P_ind": pind,
         "P_form": pform,
         "P_total": indicators.p_total(pind, pform, e["mu_ind"], e["mu_form"]),
+        "frames": int(rec.t.shape[0]),
+        "frames_planned": sc.frames,
+        "robots": sc.m,
+        "frame_period": sc.dt,
         "per_robot": [float(x) for x in per_robot],
         "per_pair": per_pair_terms(sc.m, per_pair),
         "missing_frames": missing,
         "complete": not missing,
-        "frames": int(rec.t.shape[0]),
-        "robots": sc.m,
-        "frame_period": sc.dt,
-        "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
+        "error": None,
+        "truth": "simulated lab",
+    "topology": {"label": topology_label(sc.cfg), "edges": topology.edges(sc.A)},
         "bandwidth": bandwidth(sc, rec.published_msgs, rec.published_bytes, rec.link_msgs, rec.link_bytes,
                                (rec.hold_msgs, rec.hold_bytes, rec.link_hold_msgs, rec.link_hold_bytes)),
         "published_fraction": published_fraction(rec.published_frames, rec.t.shape[0]),
-        "latency_ms": None,
-        "rejected_messages": 0,
+        "lost_messages": int(rec.lost_msgs),
         "config": sc.cfg,
     }
     out.update(extra)
-    return out
+    out.setdefault("mode", "reference")
+    out.setdefault("wall_time_s", None)         # not timed by this caller
+    out.setdefault("frames_per_s", None)
+    out.setdefault("total_time_s", out["wall_time_s"])
+    return finish_summary(out)
 
 
 def jsonable(x):

@@ -55,7 +55,8 @@ def run(sc: Scenario, progress=None) -> Recorder:
             progress(k, l)
     recorder.count_exchange(delivery.published_msgs, delivery.published_bytes,
                             delivery.link_msgs, delivery.link_bytes, brain.sharing.published.copy(),
-                            (delivery.hold_msgs, delivery.hold_bytes, delivery.link_hold_msgs, delivery.link_hold_bytes))
+                            (delivery.hold_msgs, delivery.hold_bytes, delivery.link_hold_msgs, delivery.link_hold_bytes),
+                            lost_msgs=delivery.lost_msgs)
     return recorder
 
 

@@ -268,23 +268,30 @@ def decode_truth(payload, run, m, frames=None):
 # Every control message is a msgpack map with the run id ``r`` and an ``op``:
 #
 #   run      supervisor -> all      prepare {cfg} | start | end | abort {why}
+#            tracker -> agents      stall {k} (lockstep timeout at frame k: who waits on whom?)
 #   perturb  supervisor -> tracker  perturb {seq, list}
 #   stats    participant -> sup.    ready | error {why} (answers to prepare, with role/id/pid/host),
 #                                   stats {agent counters}, done {tracker result},
-#                                   perturb-ack {n, seq} | perturb-error {why, seq}
+#                                   perturb-ack {n, seq} | perturb-error {why, seq},
+#                                   waiting {k, on} (an agent's answer to stall)
 #   config   queryable reply        {r, cfg} ("" and None when no run is in progress)
 #
 # Decoders check every field they return (type, range, length) and raise Reject otherwise;
 # fields a decoder does not know are left out of what it returns (add new ones to the schema).
 
-RUN_OPS = ("prepare", "start", "end", "abort")
+RUN_OPS = ("prepare", "start", "end", "abort", "stall")
 ROLES = ("agent", "tracker", "bridge")      # the bridge (ROS 2 robots) stands in for the tracker
 
 
 class RunMsg(tuple):
     """``(op, run, cfg, why, supervisor)`` of a message on ``run``: ``cfg`` and ``supervisor`` (the
-    name in its liveliness token, or None) only for prepare, ``why`` for abort."""
-    __slots__ = ()
+    name in its liveliness token, or None) only for prepare, ``why`` for abort. The frame ``k``
+    of a stall is the attribute ``.k`` (None for the other ops), outside the tuple."""
+
+    def __new__(cls, fields, k=None):
+        self = super().__new__(cls, fields)
+        self.k = k
+        return self
 
     op = property(lambda self: self[0])
     run = property(lambda self: self[1])
@@ -325,6 +332,12 @@ def encode_abort(run, why):
     return _packer.pack({"r": run, "op": "abort", "why": str(why)[:TEXT_MAX]})
 
 
+def encode_stall(run, k):
+    """The tracker's question after a lockstep timeout at frame k: which errors does each agent
+    still wait for? Agents answer with a ``waiting`` stats message (see :mod:`tracker.stall`)."""
+    return _packer.pack({"r": run, "op": "stall", "k": int(k)})
+
+
 def decode_run(payload) -> RunMsg:
     """A message on ``run`` -> :class:`RunMsg`; the config of a prepare is validated by the receiver."""
     obj = unpack(payload)
@@ -338,7 +351,12 @@ def decode_run(payload) -> RunMsg:
     sup = obj.get("s") if op == "prepare" else None
     if sup is not None and (type(sup) is not str or len(sup) > RUN_ID_MAX):
         raise Reject("bad s")
-    return RunMsg((op, run, cfg, _text(obj, "why") if op == "abort" else None, sup))
+    k = None
+    if op == "stall":
+        k = _int(obj, "k")
+        if k < 0:
+            raise Reject("bad k")
+    return RunMsg((op, run, cfg, _text(obj, "why") if op == "abort" else None, sup), k)
 
 
 def encode_perturb(run, seq, items):
@@ -382,7 +400,7 @@ def decode_config_reply(payload):
 # stats messages: per op, field -> kind (checked by _check). Kinds:
 #   int0 (integer >= 0), int0? (or None), float (finite), float? (or None), text, text?, floats (list of
 #   finite numbers, at most SAMPLES_MAX), counts ({str: int >= 0}), links ([[j, msgs, bytes], ...]),
-#   applied ([{frame, t, robot, pose}]), intlist ([int >= 0, ...])
+#   applied ([{frame, t, robot, pose}]), intlist ([int >= 0, ...]), intlists ({str: [int >= 0, ...]})
 _IDENTITY = {"pid": "int0", "host": "text"}
 STATS_SCHEMA = {
     "ready": {**_IDENTITY},
@@ -396,12 +414,14 @@ STATS_SCHEMA = {
              "missing_robots": "intlist", "perturbations_applied": "applied", "rejected": "counts",
              "resent_frames": "int0", "duplicates": "int0", "superseded": "int0",
              "events": "events", "bridge": "map",                # these two: the ROS 2 bridge's
-             "watchdog_events": "watchdog"},
+             "watchdog_events": "watchdog",
+             "waiting_robots": "intlists"},                      # lockstep stall: who waited on whom
     "perturb-ack": {**_IDENTITY, "n": "int0", "seq": "text?"},
     "perturb-error": {**_IDENTITY, "why": "text", "seq": "text?"},
+    "waiting": {**_IDENTITY, "k": "int0", "on": "intlist"},     # robots (1-based) whose error it waits for
 }
 REQUIRED = {"ready": ("pid", "host"), "error": ("why",), "stats": (), "done": (), "perturb-ack": ("n",),
-            "perturb-error": ("why",)}
+            "perturb-error": ("why",), "waiting": ("k", "on")}
 
 
 def _num_ok(x):
@@ -431,6 +451,11 @@ def _check(kind, v):
             return v
     elif kind == "intlist":
         if type(v) is list and len(v) <= ID_MAX and all(type(x) is int and x >= 0 for x in v):
+            return v
+    elif kind == "intlists":
+        if type(v) is dict and len(v) <= ID_MAX and all(
+                type(a) is str and len(a) <= 200 and type(x) is list and len(x) <= ID_MAX
+                and all(type(j) is int and j >= 0 for j in x) for a, x in v.items()):
             return v
     elif kind == "counts":
         if type(v) is dict and len(v) <= 1000 and all(type(a) is str and len(a) <= 200 and type(n) is int
@@ -558,3 +583,35 @@ def decode_cmd_any(payload, run, m, frames=None):
     if type(robot) is not int or not 1 <= robot <= m:
         raise Reject("wrong robot")
     return (robot - 1, *decode_cmd(payload, run, robot, frames))
+
+
+# ---------------------------------------------------------------- sizes (`python -m formation.wire`)
+SAMPLE_RUN = "a1b2c3d4"        # run ids are 8 hex characters
+
+
+def error_size_steps(run=SAMPLE_RUN) -> list[tuple[int, int]]:
+    """``[(first frame, bytes)]``: where the error message's size changes (msgpack integers are
+    variable-length: k < 128 is one byte, then 2, 3, 5, 9 bytes)."""
+    steps = []
+    for k in (0, 128, 256, 65_536, 1 << 32):
+        steps.append((k, error_size(run, k)))
+    return steps
+
+
+def size_statement(m=4, run=SAMPLE_RUN) -> str:
+    """The payload sizes of the data plane, computed from the encoders (robot ids < 128)."""
+    import numpy as np
+    z = np.zeros((m, 3))
+    steps = error_size_steps(run)
+    err = ", ".join(f"{b} B from k = {k:,}" for k, b in steps[1:-1])
+    return "\n".join([
+        f"pose   {len(encode_pose(run, 0, 1, (0.0, 0.0, 0.0), True, 0.0))} B (k < 128)",
+        f"error  {steps[0][1]} B for k < 128, {err}",
+        f"hold   {hold_size(run, 0)} B (k < 128): the marker an event-triggered robot sends instead, in lockstep",
+        f"cmd    {len(encode_cmd(run, 0, 1, 0.0, 0.0, (0.0, 0.0, 0.0), (0.0,) * 4, 0.0))} B (k < 128)",
+        f"truth  {len(encode_truth(run, 0, z, z, [True] * m, 0.0, np.zeros((m, 2)), [True] * m))} B (k < 128, m = {m})",
+    ])
+
+
+if __name__ == "__main__":
+    print(size_statement())

@@ -523,7 +523,6 @@ class Supervisor:
             rejected_messages=int(sum(rejected.values())),
             rejected_by_reason=rejected,
             rejected_by_process=by_who,
-            lost_messages=int(sum(s.get("lost", 0) for s in agent_stats.values())),
             commands_not_as_applied=self.recorder.cmd_not_applied,
             tracker={k: done.get(k) for k in ("frames_done", "late_frames", "missing_cmds", "watchdog_stops",
                                                "perturbations_applied", "loop_wall_s") if k in done},
@@ -569,10 +568,11 @@ def main(args):
     raw = config.read_raw(args.config)
     if "sweep" in raw:
         base, specs = sweep.load_sweep(args.config)
-        fleet = base["experiment"]["fleet"]
+        cfgs = [base] + [s.cfg for s in specs]
     else:
         cfg = config.resolve(raw)
-        fleet = cfg["experiment"]["fleet"]
+        cfgs = [cfg]
+    fleet = _override_fleet(cfgs, getattr(args, "fleet", None))
     results.prepare_out(args.out)
     session = node.open_session(connect=args.connect, keys=getattr(args, "keys", None), name="supervisor")
     sup = None
@@ -607,6 +607,18 @@ def main(args):
         if sup is not None:
             sup.close()
         session.close()
+
+
+def _override_fleet(cfgs, fleet):
+    """The run's fleet: ``--fleet`` (FORMATION_FLEET) if given, written into every config, else the config's."""
+    if fleet:
+        try:
+            config.resolve({"experiment": {"fleet": fleet}})
+        except config.ConfigError as exc:
+            raise config.ConfigError(f"--fleet: {str(exc).split(': ', 1)[1]}") from None
+        for c in cfgs:
+            c["experiment"]["fleet"] = fleet
+    return cfgs[0]["experiment"]["fleet"]
 
 
 def run_sweep_specs(sup, specs, out_dir, wait):

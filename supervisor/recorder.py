@@ -98,12 +98,14 @@ class Recorder:
         return int(self.have_truth.sum() if self.truth else self.have_cmd.any(axis=1).sum())
 
     def count_exchange(self, published_msgs, published_bytes, link_msgs, link_bytes, published_frames,
-                       holds=(0, 0, None, None)):
+                       holds=(0, 0, None, None), lost_msgs=0):
         """The error exchange's counters: published in all, delivered per edge (``(E,)``), the frames
-        each robot published at (``(m,)``), and ``holds`` = (sent msgs, sent bytes, delivered msgs
-        (E,), delivered bytes (E,)) of the event trigger's hold markers."""
+        each robot published at (``(m,)``), ``holds`` = (sent msgs, sent bytes, delivered msgs
+        (E,), delivered bytes (E,)) of the event trigger's hold markers, and the messages the
+        emulated loss dropped."""
         r, E = self.rec, len(self.sc.receivers)
         r.published_msgs, r.published_bytes = int(published_msgs), int(published_bytes)
+        r.lost_msgs = int(lost_msgs)
         r.link_msgs, r.link_bytes = np.asarray(link_msgs, np.int64), np.asarray(link_bytes, np.int64)
         r.published_frames = np.asarray(published_frames, np.int64)
         h_msgs, h_bytes, h_link_msgs, h_link_bytes = holds
@@ -128,8 +130,11 @@ class Recorder:
                             [g[0] for g in got], [g[1] for g in got], frames,
                             (sum(s.get("hold_msgs", 0) for s in agent_stats.values()),
                              sum(s.get("hold_bytes", 0) for s in agent_stats.values()),
-                             [h[0] for h in held], [h[1] for h in held]))
+                             [h[0] for h in held], [h[1] for h in held]),
+                            sum(s.get("lost", 0) for s in agent_stats.values()))
 
     def summary(self, **extra) -> dict:
-        """:func:`formation.results.summarize` of what was recorded (``extra`` added as given)."""
+        """:func:`formation.results.summarize` of what was recorded (``extra`` added as given):
+        ``frames`` is the frames recorded (:meth:`frames_seen`), ``frames_planned`` l."""
+        extra.setdefault("frames", self.frames_seen())
         return results.summarize(self.rec, self.sc, present=self.have_cmd, complete=self.complete(), **extra)

@@ -192,7 +192,7 @@ def image_python(target: Path):
 
 
 def docker_import(target: Path, key, codename, mirror, python_version):
-    changes = [f"ENV PIP_NO_INDEX=1", f"ENV PIP_FIND_LINKS={WHEELHOUSE}", "ENV LANG=C.UTF-8",
+    changes = ["ENV PIP_NO_INDEX=1", f"ENV PIP_FIND_LINKS={WHEELHOUSE}", "ENV LANG=C.UTF-8",
                f"LABEL {KEY_LABEL}={key}", f"LABEL org.formation.base.debian={codename}",
                f"LABEL org.formation.base.python={python_version}", 'CMD ["python3"]']
     argv = ["docker", "import"]

@@ -13,6 +13,7 @@ import numpy as np
 
 from formation import config, scenario, unicycle
 from formation.camera import Camera
+from formation.config import ConfigError
 from formation.scenario import Scenario
 
 #: realtime: a robot is stopped no later than this (s) after its last command arrived: at the last
@@ -27,7 +28,7 @@ def perturbations_from(items, sc: Scenario):
     end = sc.frames * sc.dt
     for n, p in enumerate(checked):
         if p["t"] > end:
-            raise config.ConfigError(f"perturbation[{n}].t: {p['t']!r} s is after the run ends ({end:g} s)")
+            raise ConfigError(f"perturbation[{n}].t: {p['t']!r} s is after the run ends ({end:g} s)")
     return scenario.perturbations(checked, sc.dt)
 
 
