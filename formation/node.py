@@ -126,20 +126,11 @@ class Inbox:
         returns ``(frame, value)`` and only the newest frames per key wait in the queue.
         ``attachment`` (FIFO only): the bytes are ``(payload, attachment or None)`` instead.
         """
-        put = self.q.put
         count = self.count
         reject = wire.Reject
         if latest:
             return session.declare_subscriber(key, self._latest(tag, cap, decode, LATEST_DEPTH))
-        n = [0]
-        lock = threading.Lock()
-
-        def take_one(value):
-            def take():
-                with lock:
-                    n[0] -= 1
-                return value
-            return take
+        push = self._fifo(tag, bound)
 
         def on_sample(s):
             p = s.payload
@@ -156,17 +147,34 @@ class Inbox:
                 except Exception as r:      # noqa: BLE001 - nothing may raise out of a callback
                     count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
                     return
+            push(k, value)
+        return session.declare_subscriber(key, on_sample)
+
+    def _fifo(self, tag, bound):
+        """``push(key, value)`` onto the main queue, at most ``bound`` of this subscription's events
+        waiting; beyond that an event is dropped and counted as ``"overflow"``."""
+        put = self.q.put
+        count = self.count
+        n = [0]
+        lock = threading.Lock()
+
+        def take_one(value):
+            def take():
+                with lock:
+                    n[0] -= 1
+                return value
+            return take
+
+        def push(key, value):
             with lock:
-                if n[0] >= bound:
-                    full = True
-                else:
-                    full = False
+                full = n[0] >= bound
+                if not full:
                     n[0] += 1
             if full:
                 count("overflow")
             else:
-                put((tag, k, _TAKE, take_one(value)))
-        return session.declare_subscriber(key, on_sample)
+                put((tag, key, _TAKE, take_one(value)))
+        return push
 
     def _latest(self, tag, cap, decode, depth):
         put = self.q.put
@@ -217,28 +225,10 @@ class Inbox:
 
     def watch_liveliness(self, session, key, tag, bound=FIFO_BOUND):
         """Liveliness subscriber (with history): events ``(tag, key, True/False)``, at most ``bound`` queued."""
-        put = self.q.put
         alive = zenoh.SampleKind.PUT
-        n = [0]
-        lock = threading.Lock()
-
-        def take_one(value):
-            def take():
-                with lock:
-                    n[0] -= 1
-                return value
-            return take
-
-        def on_sample(s):
-            with lock:
-                full = n[0] >= bound
-                if not full:
-                    n[0] += 1
-            if full:
-                self.count("overflow")
-            else:
-                put((tag, str(s.key_expr), _TAKE, take_one(s.kind == alive)))
-        return session.liveliness().declare_subscriber(key, on_sample, history=True)
+        push = self._fifo(tag, bound)
+        return session.liveliness().declare_subscriber(
+            key, lambda s: push(str(s.key_expr), s.kind == alive), history=True)
 
     def on_signals(self):
         """SIGINT/SIGTERM become ``("signal", name, None)`` events."""
