@@ -445,29 +445,34 @@ class Supervisor:
         missing = (~rec.have_truth).nonzero()[0]
         if missing.size == 0 or not rec.truth:        # a ROS 2 run has no truth to collect
             return
-        key = wire.truth_history_key(self.fleet)
         m, frames = rec.sc.m, rec.sc.frames
-        # contiguous ranges, at most HISTORY_MAX_FRAMES each
+        # contiguous ranges of missing frames
         starts = [0] + [n for n in range(1, missing.size) if missing[n] != missing[n - 1] + 1]
         ends = starts[1:] + [missing.size]
+        decode = lambda b: wire.decode_truth(b, run, m, frames)  # noqa: E731
         for a, b in zip(starts, ends):
-            for first in range(int(missing[a]), int(missing[b - 1]) + 1, wire.HISTORY_MAX_FRAMES):
-                last = min(int(missing[b - 1]), first + wire.HISTORY_MAX_FRAMES - 1)
-                # one reply per frame on one key: no consolidation, or Zenoh keeps only the last
-                for reply in self.s.get(key, payload=wire.encode_history_request(run, first, last), timeout=5.0,
-                                        consolidation=node.zenoh.ConsolidationMode.NONE):
-                    if reply.ok is None:
-                        continue
-                    try:
-                        k, q, z, ok, _ts, c, ca = wire.decode_truth(reply.ok.payload.to_bytes(), run, m, frames)
-                    except wire.Reject as r:
-                        self.reject(str(r))
-                        continue
-                    if rec.on_truth(k, q, z, ok, c, ca) is None:
-                        self.recovered_truth += 1
+            for k, q, z, ok, _ts, c, ca in self._history(run, int(missing[a]), int(missing[b - 1]), "truth", decode):
+                if rec.on_truth(k, q, z, ok, c, ca) is None:
+                    self.recovered_truth += 1
         if self.recovered_truth:
             self.events.append({"wall_s": None, "event": f"{self.recovered_truth} truth frame(s) missed on the wire "
                                                          "were collected from the tracker"})
+
+    def _history(self, run, first, last, what, decode):
+        """The tracker's kept ``what`` messages ("truth" or "cmd") of frames first..last, decoded
+        (rejected ones counted), asked in chunks of at most HISTORY_MAX_FRAMES frames."""
+        key = wire.truth_history_key(self.fleet)
+        for a in range(first, last + 1, wire.HISTORY_MAX_FRAMES):
+            b = min(last, a + wire.HISTORY_MAX_FRAMES - 1)
+            # one reply per frame on one key: no consolidation, or Zenoh keeps only the last
+            for reply in self.s.get(key, payload=wire.encode_history_request(run, a, b, what), timeout=5.0,
+                                    consolidation=node.zenoh.ConsolidationMode.NONE):
+                if reply.ok is None:
+                    continue
+                try:
+                    yield decode(reply.ok.payload.to_bytes())
+                except wire.Reject as r:
+                    self.reject(str(r))
 
     def collect_cmds(self, run):
         """Ask the tracker for the commands it applied that the record misses (lost on the way here)."""
@@ -475,22 +480,12 @@ class Supervisor:
         rows = (~rec.have_cmd).any(axis=1).nonzero()[0]
         if rows.size == 0:
             return
-        key = wire.truth_history_key(self.fleet)
         m, frames = rec.sc.m, rec.sc.frames
         got = 0
-        for first in range(int(rows[0]), int(rows[-1]) + 1, wire.HISTORY_MAX_FRAMES):
-            last = min(int(rows[-1]), first + wire.HISTORY_MAX_FRAMES - 1)
-            for reply in self.s.get(key, payload=wire.encode_history_request(run, first, last, "cmd"), timeout=5.0,
-                                    consolidation=node.zenoh.ConsolidationMode.NONE):
-                if reply.ok is None:
-                    continue
-                try:
-                    i, k, v, w, p, x, _ts = wire.decode_cmd_any(reply.ok.payload.to_bytes(), run, m, frames)
-                except wire.Reject as r:
-                    self.reject(str(r))
-                    continue
-                if rec.on_cmd(i, k, v, w, p, x) is None:
-                    got += 1
+        decode = lambda b: wire.decode_cmd_any(b, run, m, frames)  # noqa: E731
+        for i, k, v, w, p, x, _ts in self._history(run, int(rows[0]), int(rows[-1]), "cmd", decode):
+            if rec.on_cmd(i, k, v, w, p, x) is None:
+                got += 1
         self.recovered_cmds += got
         if got:
             self.events.append({"wall_s": None, "event": f"{got} command(s) missed on the wire were collected "
