@@ -28,9 +28,12 @@ def test_stall_message_separates_silent_from_waiting():
 def _stop_agent_mid_run(tmp_path, monkeypatch, fleet, preset, attempts=3):
     """Freeze agent 3 (SIGSTOP) in the middle of a lockstep run; the run's error.
 
-    Agent 3 is idle between frames nearly all the time; when the signal happens to land between
-    its error and its command of a frame, only robot 3 misses its command, and the run is repeated
-    on a fresh system (at most ``attempts`` times) so that the others are seen waiting on it.
+    The tracker is frozen first, for long enough that every agent finishes the frame in hand and
+    waits for the next pose; agent 3 is frozen there, and the tracker goes on, so agent 3 never sends
+    the next frame's error. (Freezing agent 3 alone lands, under load, between its error and its
+    command of a frame often enough that only robot 3 misses its command.) If the tracker happened
+    to stop in the middle of a frame's poses, the others may still finish that frame; the run is
+    then repeated on a fresh system (at most ``attempts`` times).
     """
     monkeypatch.setenv("FORMATION_LOCKSTEP_TIMEOUT", "2")      # inherited by the tracker
     cfg = write_config(tmp_path / "s.toml", STALL.format(fleet=fleet, preset=preset))
@@ -39,7 +42,12 @@ def _stop_agent_mid_run(tmp_path, monkeypatch, fleet, preset, attempts=3):
         try:
             sup = system.supervisor_async(cfg, tmp_path / f"s{n}")
             time.sleep(4.0)                                    # frames are running
-            system["agent3"].send_signal(signal.SIGSTOP)
+            system["tracker"].send_signal(signal.SIGSTOP)
+            try:
+                time.sleep(0.5)                                # every agent waits for a pose
+                system["agent3"].send_signal(signal.SIGSTOP)
+            finally:
+                system["tracker"].send_signal(signal.SIGCONT)
             try:
                 out, err = sup.communicate(timeout=60)
             finally:
