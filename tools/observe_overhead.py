@@ -27,11 +27,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 from formation import config as config_mod  # noqa: E402
 from formation import launch  # noqa: E402
-from runtime_helpers import LiveSystem, formation_cmd  # noqa: E402
 
 
 def toml_for(cfg_path, fleet, mode, duration=None):
@@ -91,7 +89,7 @@ def foxglove_client(port, stop):
 def one_run(system, cfg, out, watcher):
     extra, mon, stop, result, th = [], None, threading.Event(), {}, None
     if watcher == "monitor":
-        mon = subprocess.Popen(formation_cmd("monitor", "--connect", system.endpoint, "--fleet", system.fleet,
+        mon = subprocess.Popen(launch.formation_argv("monitor", "--connect", system.endpoint, "--fleet", system.fleet,
                                              "--json"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         time.sleep(1.0)
     elif watcher == "foxglove":
@@ -99,7 +97,7 @@ def one_run(system, cfg, out, watcher):
         extra = ["--foxglove", f"127.0.0.1:{port}"]
         th = threading.Thread(target=lambda: result.update(n=foxglove_client(port, stop)), daemon=True)
         th.start()
-    p = subprocess.run(formation_cmd("supervisor", "--config", cfg, "--out", out, "--connect", system.endpoint,
+    p = subprocess.run(launch.formation_argv("supervisor", "--config", cfg, "--out", out, "--connect", system.endpoint,
                                      "--wait", "30", *extra), capture_output=True, text=True, timeout=600, cwd=ROOT)
     if mon is not None:
         mon.send_signal(signal.SIGINT)
@@ -128,20 +126,20 @@ def main():
         cfgs[mode] = tmp / f"{mode}.toml"
         cfgs[mode].write_text(toml_for(args.config, fleet, mode, args.duration))
     m = config_mod.load(cfgs["lockstep"])["trajectory"]["robots"]
-    ref = subprocess.run(formation_cmd("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref",
+    ref = subprocess.run(launch.formation_argv("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref",
                                        "--no-figures"), capture_output=True, text=True, cwd=ROOT, check=True)
     del ref
     with open(tmp / "ref" / "summary.json") as f:
         reference = json.load(f)
     t0 = time.perf_counter()
-    subprocess.run(formation_cmd("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref2", "--no-figures"),
+    subprocess.run(launch.formation_argv("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref2", "--no-figures"),
                    capture_output=True, cwd=ROOT, check=True)
     t_plain = time.perf_counter() - t0
     t0 = time.perf_counter()
-    subprocess.run(formation_cmd("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref3", "--no-figures",
+    subprocess.run(launch.formation_argv("reference", "--config", cfgs["lockstep"], "--out", tmp / "ref3", "--no-figures",
                                  "--mcap"), capture_output=True, cwd=ROOT, check=True)
     t_mcap = time.perf_counter() - t0
-    system = LiveSystem(tmp, agents=m, fleet=fleet)
+    system = launch.LocalFleet(tmp / f"logs-{fleet}", m, fleet, cwd=ROOT)
     rows = {}
     try:
         for r in range(args.repeat):
