@@ -7,7 +7,9 @@ the guard publishes a zero ``geometry_msgs/msg/Twist`` (with the rmw_zenoh attac
 gid) on every key it was given, twice 50 ms apart, and exits. A real robot must not keep driving
 on the last command.
 
-    python -m formation.bridge.guard --connect tcp/127.0.0.1:7447 < keys
+    python -m formation.bridge.guard --connect tcp/127.0.0.1:7447 [--keys DIR] < keys
+
+With ``--keys`` it speaks mutual TLS as identity ``bridge`` (the only one the router lets put a Twist).
 """
 from __future__ import annotations
 
@@ -39,10 +41,12 @@ def zero_all(session, keys):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="formation.bridge.guard")
     ap.add_argument("--connect", required=True, help="comma-separated Zenoh endpoints")
+    ap.add_argument("--keys", default=None, help="keys folder: mutual TLS as `bridge`")
     args = ap.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)         # the bridge's Ctrl-C is the bridge's to handle
     signal.signal(signal.SIGTERM, lambda *_: sys.stdin.close())
-    session = node.open_session(connect=[e for e in args.connect.split(",") if e])
+    session = node.open_session(connect=[e for e in args.connect.split(",") if e], keys=args.keys,
+                                name="bridge" if args.keys else None)
     keys = []
     try:
         for line in sys.stdin:                           # blocks until the bridge writes or goes away

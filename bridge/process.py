@@ -281,10 +281,12 @@ class Bridge:
             node.close_quietly(*self.subs, *self.pose_pubs, self.stats_pub, *self.tokens)
 
 
-def start_guard(connect):
-    """The guard process (before any session is open here: no fork after a session)."""
+def start_guard(connect, keys=None):
+    """The guard process (before any session is open here: no fork after a session); with ``keys`` it
+    speaks as ``bridge`` too (the only identity the router lets put a Twist)."""
     try:
-        return subprocess.Popen([sys.executable, "-m", "formation.bridge.guard", "--connect", ",".join(connect)],
+        return subprocess.Popen([sys.executable, "-m", "formation.bridge.guard", "--connect", ",".join(connect),
+                                 *(["--keys", str(keys)] if keys else [])],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=None,
                                 start_new_session=True)
     except OSError as exc:
@@ -301,14 +303,20 @@ def main(args):
             ros2_wire.check_topic_template(tpl)
         except ValueError as exc:
             raise SystemExit(f"formation bridge: error: {flag}: {exc}")
-    guard = None if os.environ.get("FORMATION_BRIDGE_NO_GUARD") else start_guard(args.connect)
+    keys = getattr(args, "keys", None)
+    if keys:
+        from formation import security
+        security.tls_section(keys, security.BRIDGE)       # missing keys: one line, before the guard starts
+    guard = None if os.environ.get("FORMATION_BRIDGE_NO_GUARD") else start_guard(args.connect, keys)
     try:
         return node.serve(args.connect,
                           lambda s: Bridge(s, args.fleet, args.ros_domain, args.cmd_topic, args.pose_topic,
                                            args.pose_type, guard.stdin if guard else None),
                           f"formation bridge: fleet {args.fleet!r}, ROS 2 {args.distro} domain {args.ros_domain} "
                           f"({ros2_wire.RMW_RELEASE}), {args.cmd_topic} <- commands, {args.pose_topic} "
-                          f"({args.pose_type}) -> poses, connected to {', '.join(args.connect)}")
+                          f"({args.pose_type}) -> poses, connected to {', '.join(args.connect)}"
+                          + (f", mutual TLS as bridge ({keys})" if keys else ""),
+                          keys=keys, name="bridge")
     finally:
         if guard is not None:
             try:

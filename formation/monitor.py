@@ -199,10 +199,12 @@ def _current_run(session, fleet, meter):
 
 
 def _open(args):
+    keys = getattr(args, "keys", None)
+    name = "monitor" if keys else None
     if not args.once:
-        return node.open_session(connect=args.connect)
+        return node.open_session(connect=args.connect, keys=keys, name=name)
     import zenoh
-    conf = node.config("client", args.connect)
+    conf = node.config("client", args.connect, keys=keys, name=name)
     conf.insert_json5("connect/timeout_ms", str(int(ONCE_CONNECT_TIMEOUT * 1000)))
     try:
         return zenoh.open(conf)

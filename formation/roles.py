@@ -183,6 +183,7 @@ def add_parsers(sub):
     b.add_argument("--pose-topic", default="/robot{i}/pose", help="pose topic per robot [default /robot{i}/pose]")
     b.add_argument("--pose-type", choices=["pose", "odom"], default="pose",
                    help="pose: geometry_msgs/msg/PoseStamped, odom: nav_msgs/msg/Odometry [default pose]")
+    _keys(b, "`bridge` (the ROS 2 robots then connect with `formation ros2-session` configs)")
     b.set_defaults(func=cmd_bridge)
 
     o = sub.add_parser("monitor", help="live rates, bytes, latency p50/p99 and liveness of every key (passive)")
@@ -192,6 +193,7 @@ def add_parsers(sub):
     o.add_argument("--json", action="store_true", help="print JSON (one document per snapshot)")
     o.add_argument("--window", type=float, default=2.0, help="seconds of wall clock the rates cover (default 2)")
     o.add_argument("--interval", type=float, default=1.0, help="seconds between redraws (default 1)")
+    _keys(o, "`monitor` (read-only: the router lets it subscribe, never put)")
     o.set_defaults(func=cmd_monitor)
 
     n = sub.add_parser("run", help="everything on this machine: router, tracker, agents, supervisor")
@@ -204,3 +206,4 @@ def add_parsers(sub):
 
     from . import security
     security.add_keys_parser(sub)
+    security.add_ros2_session_parser(sub)

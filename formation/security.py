@@ -3,7 +3,12 @@
 One certificate authority signs one key pair per identity; the certificate's
 common name *is* the identity the router's access control sees::
 
-    router  tracker  supervisor  agent-1 ... agent-M
+    router  tracker  supervisor  bridge  monitor  agent-1 ... agent-M  ros2-robot-1 ... ros2-robot-M
+
+``bridge`` is ``formation bridge`` (it stands in for the tracker on a ROS 2 fleet, and its guard
+speaks as it too); ``monitor`` is ``formation monitor``, read-only (it may subscribe and ask the
+config, never put); ``ros2-robot-<i>`` is the ROS 2 side of robot i (its rmw_zenoh nodes, in the
+namespace ``/robot<i>``): see :func:`ros2_session` for the session config such a node needs.
 
 A keys folder (made by ``formation keys --out DIR --robots M``) holds, all
 readable only by their owner (0600, folder 0700)::
@@ -18,7 +23,7 @@ against the CA; the router demands a client certificate (``enable_mtls``) and
 enforces the policy: default deny, and each identity may put, subscribe,
 declare and query only the keys of :func:`permissions`. Keys are matched as
 fleet-independent patterns (``formation/*/...``), so one folder serves every
-fleet. Clients check that the router's certificate names the host they dial
+fleet; the ROS 2 keys likewise match any domain (``<domain>/...``, ``@ros2_lv/<domain>/...``). Clients check that the router's certificate names the host they dial
 (``verify_name_on_connect``): the router's certificate carries the names and
 addresses of :data:`ROUTER_HOSTS` plus any ``--router-host``.
 
@@ -36,10 +41,13 @@ from .config import ConfigError
 
 CA = "ca"
 ROUTER, TRACKER, SUPERVISOR = "router", "tracker", "supervisor"
+BRIDGE, MONITOR = "bridge", "monitor"
+ROLES = (ROUTER, TRACKER, SUPERVISOR, BRIDGE, MONITOR)      # the identities every folder has
 ACL_FILE = "access_control.json"
 ROUTER_HOSTS = ("router", "localhost", "127.0.0.1", "::1")   # names/addresses in the router's certificate
 VALID_DAYS = 825
 _AGENT = re.compile(r"^agent-([1-9][0-9]*)\.pem$")
+_ROS2_ROBOT = re.compile(r"^ros2-robot-([1-9][0-9]*)\.pem$")
 
 
 class SecurityError(ConfigError):
@@ -50,8 +58,14 @@ def agent_name(i: int) -> str:
     return f"agent-{i}"
 
 
+def ros2_robot_name(i: int) -> str:
+    """The ROS 2 side of robot i (its rmw_zenoh nodes in namespace ``/robot<i>``)."""
+    return f"ros2-robot-{i}"
+
+
 def identities(robots: int) -> list[str]:
-    return [ROUTER, TRACKER, SUPERVISOR] + [agent_name(i) for i in range(1, robots + 1)]
+    return (list(ROLES) + [agent_name(i) for i in range(1, robots + 1)]
+            + [ros2_robot_name(i) for i in range(1, robots + 1)])
 
 
 # ---------------------------------------------------------------- the policy
@@ -60,11 +74,28 @@ MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_qu
             "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 
 
+#: the ROS 2 graph (liveliness tokens); a chunk starting with ``@`` is verbatim in Zenoh: ``**`` never
+#: matches it, so it is named wherever it is allowed
+ROS2_GRAPH = "@ros2_lv"
+#: the namespace of robot i's ROS 2 side, as the bridge's default topic templates (``/robot{i}/...``)
+ROS2_NAMESPACE = "robot{i}"
+
+
+def _ros2_data(rtype) -> str:
+    """Data keys of one ROS 2 message type on any topic of any domain: ``<domain>/<topic...>/<type>/<hash>``.
+
+    The DDS type chunk (``geometry_msgs::msg::dds_::Twist_``) never occurs in a fleet key, so this
+    pattern cannot reach ``formation/...``.
+    """
+    return f"*/**/{rtype.dds}/*"
+
+
 def permissions(name: str) -> dict[str, list[str]]:
     """What an identity may send into the router: ACL message kind -> key patterns (any fleet).
 
-    Everything else it sends is dropped by the router (default deny). What reaches a client
-    is bounded by what it may subscribe to, so outgoing traffic is not filtered again.
+    Everything else it sends is dropped by the router (default deny), and so is whatever
+    :func:`denials` names even where this allows it. What reaches a client is bounded by what it
+    may subscribe to, so outgoing traffic is not filtered again.
     """
     f = "formation/*"
     if name == TRACKER:
@@ -77,6 +108,18 @@ def permissions(name: str) -> dict[str, list[str]]:
                 "declare_liveliness_subscriber": [f"{f}/alive/supervisor/*"],
                 "liveliness_query": [f"{f}/alive/supervisor/*"],
                 "liveliness_token": [f"{f}/alive/tracker/0"]}
+    if name == BRIDGE:
+        # the tracker's part for poses and run control (no truth: there is none), and on the ROS 2
+        # side: Twists out (any robot's cmd_vel), PoseStamped/Odometry in, the tokens of its node
+        from . import ros2_wire as r
+        return {"put": [f"{f}/robot/*/pose", f"{f}/stats/bridge/0", _ros2_data(r.TWIST)],
+                "declare_subscriber": [f"{f}/run", f"{f}/robot/*/cmd",
+                                       *(_ros2_data(t) for t in r.POSE_TYPES.values())],
+                "liveliness_token": [f"{f}/alive/bridge/0",
+                                     f"{ROS2_GRAPH}/*/*/*/*/*/%/%/formation_bridge/**"]}
+    if name == MONITOR:                          # read-only: subscribe and ask, never put or declare
+        return {"declare_subscriber": [f"{f}/**"], "query": [f"{f}/config"],
+                "declare_liveliness_subscriber": [f"{f}/alive/**"], "liveliness_query": [f"{f}/alive/**"]}
     if name == SUPERVISOR:                       # also `formation perturb`, which is the supervisor's tool
         return {"put": [f"{f}/run", f"{f}/perturb"],
                 "declare_queryable": [f"{f}/config"], "reply": [f"{f}/config"],
@@ -93,24 +136,46 @@ def permissions(name: str) -> dict[str, list[str]]:
                 # robot's), the control plane; the resolved config also travels in the prepare message
                 "declare_subscriber": [f"{f}/robot/{i}/pose", f"{f}/robot/*/error", f"{f}/run"],
                 "query": [f"{f}/config"]}
+    m = re.fullmatch(r"ros2-robot-([1-9][0-9]*)", name)
+    if m:
+        # robot i's rmw_zenoh nodes: their own namespace only (topics, services, graph tokens), any
+        # domain; the graph of the domain may be read (that is how rmw_zenoh discovers)
+        ns = ROS2_NAMESPACE.format(i=m.group(1))
+        own = f"*/{ns}/**"
+        return {"put": [own], "declare_subscriber": [own], "declare_queryable": [own], "reply": [own],
+                "query": [own], "liveliness_token": [f"{ROS2_GRAPH}/*/*/*/*/*/*/%{ns}/**"],
+                "declare_liveliness_subscriber": [f"{ROS2_GRAPH}/**"], "liveliness_query": [f"{ROS2_GRAPH}/**"]}
     if name == ROUTER:                           # another site's router relays everything
-        return {kind: ["**"] for kind in MESSAGES}
+        return {kind: ["**", f"{ROS2_GRAPH}/**"] for kind in MESSAGES}
     raise SecurityError(f"unknown identity {name!r}")
+
+
+def denials(name: str) -> dict[str, list[str]]:
+    """What an identity may not send even where :func:`permissions` allows it (deny wins in Zenoh's ACL).
+
+    Only the bridge drives: a robot's ROS 2 side may publish in its namespace, but no Twist (its
+    own ``cmd_vel`` included), so a stolen robot identity cannot drive that robot either.
+    """
+    if re.fullmatch(r"ros2-robot-([1-9][0-9]*)", name):
+        from . import ros2_wire as r
+        return {"put": [_ros2_data(r.TWIST)]}
+    return {}
 
 
 def access_control(names) -> dict:
     """The router's Zenoh ``access_control`` section for these identities."""
     rules = [{"id": "deliver", "messages": list(MESSAGES), "flows": ["egress"], "permission": "allow",
-              "key_exprs": ["**"]}]
+              "key_exprs": ["**", f"{ROS2_GRAPH}/**"]}]
     subjects = [{"id": "anyone-with-a-certificate"}]
     policies = [{"id": "deliver", "rules": ["deliver"], "subjects": ["anyone-with-a-certificate"]}]
     for name in names:
         ids = []
-        for kind, keys in permissions(name).items():
-            rid = f"{name}:{kind}"
-            rules.append({"id": rid, "messages": [kind], "flows": ["ingress"], "permission": "allow",
-                          "key_exprs": keys})
-            ids.append(rid)
+        for permission, table in (("allow", permissions(name)), ("deny", denials(name))):
+            for kind, keys in table.items():
+                rid = f"{name}:{kind}" + (":deny" if permission == "deny" else "")
+                rules.append({"id": rid, "messages": [kind], "flows": ["ingress"], "permission": permission,
+                              "key_exprs": keys})
+                ids.append(rid)
         subjects.append({"id": name, "cert_common_names": [name]})
         policies.append({"id": name, "rules": ids, "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
@@ -133,9 +198,15 @@ def key_path(keys, name):
     return os.path.join(keys, f"{name}.key")
 
 
-def agents_in(keys) -> list[int]:
-    """Robot ids with a certificate in the keys folder, sorted."""
-    return sorted(int(m.group(1)) for f in os.listdir(keys) if (m := _AGENT.match(f)))
+def agents_in(keys, pattern=_AGENT) -> list[int]:
+    """Robot ids with an agent certificate (or another ``pattern``'s) in the keys folder, sorted."""
+    return sorted(int(m.group(1)) for f in os.listdir(keys) if (m := pattern.match(f)))
+
+
+def names_in(keys) -> list[str]:
+    """Every identity with a certificate in the folder, in :func:`identities` order."""
+    return (list(ROLES) + [agent_name(i) for i in agents_in(keys)]
+            + [ros2_robot_name(i) for i in agents_in(keys, _ROS2_ROBOT)])
 
 
 def _name_of(host: str):
@@ -248,9 +319,9 @@ def make_keys(out, robots: int, force=False, router_hosts=()) -> dict:
                                                    serialization.NoEncryption()))
         _write_private(files[0], cert.public_bytes(pem))
         created.append(name)
-    names = [ROUTER, TRACKER, SUPERVISOR] + [agent_name(i) for i in agents_in(out)]
-    _write_private(os.path.join(out, ACL_FILE), (json.dumps(access_control(names), indent=1) + "\n").encode())
-    return {"created": created, "kept": kept, "agents": len(names) - 3}
+    _write_private(os.path.join(out, ACL_FILE), (json.dumps(access_control(names_in(out)), indent=1) + "\n").encode())
+    return {"created": created, "kept": kept, "agents": len(agents_in(out)),
+            "ros2_robots": len(agents_in(out, _ROS2_ROBOT))}
 
 
 # ---------------------------------------------------------------- Zenoh config
@@ -302,6 +373,69 @@ def apply(conf, keys, name, mode):
     return conf
 
 
+# ---------------------------------------------------------------- the ROS 2 side
+def ros2_session(keys, robot: int, connect, key_dir=None) -> dict:
+    """The Zenoh session config of robot ``robot``'s rmw_zenoh nodes behind a secured router.
+
+    A ROS 2 node reads it from ``ZENOH_SESSION_CONFIG_URI`` (rmw_zenoh_cpp; in place of its
+    ``DEFAULT_RMW_ZENOH_SESSION_CONFIG.json5``). What differs from rmw_zenoh's default, and why:
+
+    * ``mode: "client"``: every sample goes through the router, where the access control is
+      (rmw_zenoh's default ``peer`` nodes open direct links to each other, which no router sees);
+    * ``connect``: the fleet router over ``tls/`` only (waiting for it, retrying up to every 1 s),
+      no ``listen`` endpoint, scouting off;
+    * ``transport/link/tls``: the CA, and the certificate and key of ``ros2-robot-<robot>``
+      (mutual TLS, the router's name checked). ``key_dir``: where those three files are on the
+      robot (default: the keys folder, absolute).
+    """
+    name = ros2_robot_name(robot)
+    for path, what in ((cert_path(keys, CA), "the CA certificate"), (cert_path(keys, name), f"the certificate of {name}"),
+                       (key_path(keys, name), f"the private key of {name}")):
+        _need(path, what)
+    where = os.path.abspath(keys) if key_dir is None else key_dir
+    return {"mode": "client",
+            # wait for the router (a robot may boot first), retrying as the fleet's roles do
+            "connect": {"endpoints": tls_endpoints(connect), "timeout_ms": -1,
+                        "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"link": {"protocols": ["tls"], "tls": {
+                "root_ca_certificate": os.path.join(where, f"{CA}.pem"), "enable_mtls": True,
+                "verify_name_on_connect": True,
+                "connect_certificate": os.path.join(where, f"{name}.pem"),
+                "connect_private_key": os.path.join(where, f"{name}.key")}}}}
+
+
+def cmd_ros2_session(args) -> int:
+    import sys
+    try:
+        conf = ros2_session(args.keys, args.robot, args.connect, args.key_dir)
+    except SecurityError as exc:
+        print(f"formation ros2-session: error: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(conf, indent=2) + "\n"
+    if args.out:
+        _write_private(args.out, text.encode())
+        print(f"export RMW_IMPLEMENTATION=rmw_zenoh_cpp ZENOH_SESSION_CONFIG_URI={os.path.abspath(args.out)}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def add_ros2_session_parser(sub):
+    p = sub.add_parser("ros2-session", help="the rmw_zenoh session config of a ROS 2 robot behind a secured router")
+    p.add_argument("--keys", required=True, metavar="DIR", help="keys folder from `formation keys`")
+    p.add_argument("--robot", type=int, required=True, help="robot id (identity ros2-robot-<id>, namespace /robot<id>)")
+    p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                   help="the fleet router as the robot reaches it, tls/HOST:PORT (repeatable)")
+    p.add_argument("--key-dir", default=None, metavar="PATH",
+                   help="where ca.pem and the robot's .pem/.key are on the robot (default: the keys folder)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="write the config here (0600; .json5) and print the environment to set; default stdout")
+    p.set_defaults(func=cmd_ros2_session)
+    return p
+
+
 # ---------------------------------------------------------------- command line
 def cmd_keys(args) -> int:
     import sys
@@ -312,7 +446,8 @@ def cmd_keys(args) -> int:
         return 2
     made = ", ".join(report["created"]) or "nothing"
     print(f"formation keys: {args.out}: created {made}; kept {len(report['kept'])}; "
-          f"access control for router, tracker, supervisor and {report['agents']} agent(s)")
+          f"access control for router, tracker, supervisor, bridge, monitor, {report['agents']} agent(s) "
+          f"and {report['ros2_robots']} ROS 2 robot(s)")
     return 0
 
 

@@ -13,6 +13,12 @@ The robot (namespace ``/robot<i>``, node ``robot<i>_driver``):
 - publishes ``/robot<i>/pose`` (``geometry_msgs/msg/PoseStamped``, frame ``world``, stamped with
   the wall clock) at ``--rate`` Hz; with ``--odom`` ``/robot<i>/odom`` (``nav_msgs/msg/Odometry``).
 
+``--session-config FILE`` opens the session from a Zenoh session config file, as a real rmw_zenoh
+node does with ``ZENOH_SESSION_CONFIG_URI`` (e.g. the mutual-TLS client config of
+``formation ros2-session``): the SDK reads the same variable, but replaces the file's
+``connect/endpoints`` by ``tcp/<--router>``, so they are put back with ``ZENOH_CONFIG_OVERRIDE``
+(which rmw_zenoh applies after the file too).
+
 Every Twist received is appended to ``--log`` as a JSON line ``{"t", "v", "w", "seq"}`` (wall
 clock s); at exit a last line ``{"summary": ...}``. ``--stop-poses-after S`` stops the poses S s
 after the first non-zero Twist (a localization failure), the robot still obeying commands.
@@ -203,8 +209,15 @@ def main(argv=None):
     ap.add_argument("--stop-poses-after", type=float, default=None, metavar="S")
     ap.add_argument("--odom", action="store_true", help="publish nav_msgs/msg/Odometry on /robot<i>/odom instead")
     ap.add_argument("--log", default=None)
+    ap.add_argument("--session-config", default=None, metavar="FILE",
+                    help="Zenoh session config (ZENOH_SESSION_CONFIG_URI), e.g. mutual TLS to a secured router")
     args = ap.parse_args(argv)
     os.environ.setdefault("RUST_LOG", "error")
+    if args.session_config:
+        with open(args.session_config) as f:
+            endpoints = json.load(f)["connect"]["endpoints"]
+        os.environ["ZENOH_SESSION_CONFIG_URI"] = os.path.abspath(args.session_config)
+        os.environ["ZENOH_CONFIG_OVERRIDE"] = "connect/endpoints=" + json.dumps(endpoints)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -240,32 +240,45 @@ def _config(tmp, fleet, source, duration):
 class RosLab:
     """A router, m stand-in ROS 2 robots (own processes), the bridge and m agents."""
 
-    def __init__(self, tmp: Path, fleet: str, cfg_path, domain=7, extra=None, tracker=False, bridge_args=()):
+    def __init__(self, tmp: Path, fleet: str, cfg_path, domain=7, extra=None, tracker=False, bridge_args=(),
+                 keys=None):
+        """``keys``: a folder from ``formation keys``: the router enforces mutual TLS and access control,
+        every role speaks as its identity, each stand-in as ``ros2-robot-<i>`` through the session
+        config ``formation ros2-session`` writes for it (``--session-config``)."""
         self.tmp, self.fleet, self.domain = tmp, fleet, domain
         sc = scenario.build(config.load(cfg_path))
         self.m = sc.m
         self.port = launch.free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{'tls' if keys else 'tcp'}/127.0.0.1:{self.port}"
+        self.keys = ["--keys", str(keys)] if keys else []
         self.logs = tmp / f"logs-{fleet}"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.procs = {}
-        self._spawn("router", formation_cmd("router", "--listen", self.endpoint))
+        self._spawn("router", formation_cmd("router", "--listen", self.endpoint, *self.keys))
         launch.wait_port(self.port, 10, self.procs["router"])
         self.twist_logs = {}
         for i in range(1, self.m + 1):
             log = self.logs / f"twists{i}.jsonl"
             self.twist_logs[i] = log
             x, y, th = sc.pose0[i - 1]
+            session = []
+            if keys:
+                conf = self.logs / f"ros2-robot-{i}.json5"
+                subprocess.run(formation_cmd("ros2-session", "--keys", keys, "--robot", i, "--connect", self.endpoint,
+                                             "--out", conf), check=True, capture_output=True, timeout=60, cwd=ROOT)
+                session = ["--session-config", str(conf)]
             self._spawn(f"robot{i}", [sys.executable, str(STANDIN), "--router", f"127.0.0.1:{self.port}",
                                       "--domain", str(domain), "--robot", str(i), "--pose", repr(float(x)),
-                                      repr(float(y)), repr(float(th)), "--log", str(log), *((extra or {}).get(i, []))])
+                                      repr(float(y)), repr(float(th)), "--log", str(log), *session,
+                                      *((extra or {}).get(i, []))])
         self.wait_up()
         self._spawn("bridge", formation_cmd("bridge", "--connect", self.endpoint, "--fleet", fleet,
-                                            "--ros-domain", domain, *bridge_args))
+                                            "--ros-domain", domain, *bridge_args, *self.keys))
         if tracker:                                  # the simulated lab too, on the same fleet
-            self._spawn("tracker", formation_cmd("tracker", "--connect", self.endpoint, "--fleet", fleet))
+            self._spawn("tracker", formation_cmd("tracker", "--connect", self.endpoint, "--fleet", fleet, *self.keys))
         for i in range(1, self.m + 1):
-            self._spawn(f"agent{i}", formation_cmd("agent", "--id", i, "--connect", self.endpoint, "--fleet", fleet))
+            self._spawn(f"agent{i}", formation_cmd("agent", "--id", i, "--connect", self.endpoint, "--fleet", fleet,
+                                                   *self.keys))
 
     def wait_up(self, timeout=30):
         """Until every stand-in says it is up (its session open, its endpoints declared)."""
@@ -284,11 +297,12 @@ class RosLab:
 
     def supervisor(self, cfg, out, timeout=120):
         return subprocess.run(formation_cmd("supervisor", "--config", cfg, "--out", out, "--connect", self.endpoint,
-                                            "--wait", 30), capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+                                            "--wait", 30, *self.keys), capture_output=True, text=True, timeout=timeout,
+                              cwd=ROOT)
 
     def supervisor_async(self, cfg, out):
         return subprocess.Popen(formation_cmd("supervisor", "--config", cfg, "--out", out, "--connect", self.endpoint,
-                                              "--wait", 30), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                              "--wait", 30, *self.keys), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, cwd=ROOT)
 
     def twists(self, i):
