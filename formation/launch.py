@@ -269,7 +269,9 @@ def run_system(config_path, out_dir, stream=sys.stderr, mcap=False, foxglove=Non
     """
     m, cfg = robots_needed(config_path)
     if secure and cfg["arena"]["source"] == "ros2":
-        raise config_mod.ConfigError("--secure: the ROS 2 bridge (arena.source = \"ros2\") has no --keys yet")
+        raise config_mod.ConfigError("--secure: throwaway keys would leave the ROS 2 robots (arena.source = \"ros2\") "
+                                     "without identities; make a keys folder with `formation keys` and start the "
+                                     "roles with --keys, the robots with `formation ros2-session` configs")
     results.prepare_out(out_dir)
     fleet = cfg["experiment"]["fleet"]
     keys_dir = None

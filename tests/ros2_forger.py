@@ -3,7 +3,7 @@
     python tests/ros2_forger.py ENDPOINT KEYS NAMES DOMAIN ROBOTS SECONDS [--fleet F] [--twists-only]
 
 For each identity of NAMES (comma-separated, from the keys folder KEYS) it opens its own session
-(mutual TLS: the router lets it in, its certificate is valid) and, every 20 ms for SECONDS, puts on
+(mutual TLS: the router lets it in, its certificate is valid) and, every :data:`PERIOD` for SECONDS, puts on
 every robot i of 1..ROBOTS:
 
 * on ``/robot<i>/cmd_vel`` a Twist with the marker values :data:`MARK` (no agent ever commands
@@ -12,6 +12,9 @@ every robot i of 1..ROBOTS:
 * on ``/robot<i>/pose`` a well-formed PoseStamped stamped now at (9, 9) (a pose the bridge would
   forward), a malformed one and one without an attachment (the bridge would count both);
 * with ``--fleet``, junk on the fleet's ``robot/<i>/pose`` and ``run`` keys (agents would count it).
+
+Robot i's own pose topic is left alone by ``ros2-robot-<i>``: publishing it is that identity's job
+(its localization), so nothing there is a forgery. Its Twists on its own ``cmd_vel`` are.
 
 ``--twists-only``: only the marked Twists (the control case, run as ``bridge``). Prints one JSON
 line: per identity, whether its session reached a router and how many puts it made.
@@ -28,6 +31,7 @@ import zenoh
 from formation import node, ros2_wire, wire
 
 MARK = (12.25, -6.5)          # (v m/s, omega rad/s): far outside anything an agent commands
+PERIOD = 0.05                 # s between rounds (a flood would measure the machine, not the access control)
 
 
 def main(argv=None):
@@ -64,7 +68,7 @@ def main(argv=None):
                 for i in range(1, args.robots + 1):
                     cmd = ros2_wire.topic_key(args.domain, f"/robot{i}/cmd_vel", ros2_wire.TWIST)
                     puts.append((cmd, marked, att))
-                    if args.twists_only:
+                    if args.twists_only or n == f"ros2-robot-{i}":
                         continue
                     pose = ros2_wire.topic_key(args.domain, f"/robot{i}/pose", ros2_wire.POSE_STAMPED)
                     puts += [(cmd, marked, b"short"),
@@ -77,7 +81,7 @@ def main(argv=None):
                 for key, payload, a in puts:
                     s.put(key, payload, encoding=enc, attachment=a)
                 report[n]["puts"] += len(puts)
-            time.sleep(0.02)
+            time.sleep(PERIOD)
     finally:
         for s in sessions:
             s.close()

@@ -561,4 +561,5 @@ def test_formation_run_secure_refuses_ros2_in_one_line(tmp_path):
     from runtime_helpers import run_cli
     cfg = write_config(tmp_path / "s.toml", '[experiment]\nmode = "realtime"\n[arena]\nsource = "ros2"\n')
     p = run_cli("run", "--secure", "--config", cfg, "--out", tmp_path / "out", timeout=60, check=False)
-    assert p.returncode == 2 and "no --keys yet" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert p.returncode == 2 and "without identities" in p.stderr and "formation ros2-session" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr and p.stderr.strip().count("\n") == 0, p.stderr

@@ -140,7 +140,8 @@ def test_keys_are_private_signed_and_idempotent(tmp_path):
     from cryptography.hazmat.primitives.asymmetric import ec
     d = tmp_path / "k"
     p = run_cli("keys", "--out", d, "--robots", 2)
-    assert "created ca, router, tracker, supervisor, agent-1, agent-2" in p.stdout
+    assert ("created ca, router, tracker, supervisor, bridge, monitor, agent-1, agent-2, ros2-robot-1, "
+            "ros2-robot-2;") in p.stdout
     assert stat.S_IMODE(os.stat(d).st_mode) == 0o700
     files = sorted(os.listdir(d))
     assert files == sorted(["ca.pem", "ca.key", "access_control.json"]
@@ -159,11 +160,11 @@ def test_keys_are_private_signed_and_idempotent(tmp_path):
                                agent.extensions.get_extension_for_class(x509.SubjectAlternativeName).value}
 
     before = {f: (d / f).read_bytes() for f in files}
-    p = run_cli("keys", "--out", d, "--robots", 3)                  # keeps everything, adds agent-3
-    assert "created agent-3;" in p.stdout
+    p = run_cli("keys", "--out", d, "--robots", 3)                  # keeps everything, adds robot 3
+    assert "created agent-3, ros2-robot-3;" in p.stdout
     assert all((d / f).read_bytes() == b for f, b in before.items() if f != "access_control.json")
     acl = json.loads((d / "access_control.json").read_text())
-    assert {s["id"] for s in acl["subjects"]} >= {"agent-1", "agent-2", "agent-3"}
+    assert {s["id"] for s in acl["subjects"]} >= {"agent-1", "agent-2", "agent-3", "ros2-robot-3", "bridge"}
     p = run_cli("keys", "--out", d, "--robots", 3, "--router-host", "10.9.8.7")   # only the router re-issued
     assert "created router;" in p.stdout
     assert (d / "ca.pem").read_bytes() == before["ca.pem"]
@@ -180,7 +181,7 @@ def test_policy_lets_an_agent_put_only_its_own_keys():
             rule = next(r for r in acl["rules"] if r["id"] == rid)
             for who in pol["subjects"]:
                 for kind in rule["messages"]:
-                    if "ingress" in rule["flows"]:
+                    if "ingress" in rule["flows"] and rule["permission"] == "allow":
                         allowed.setdefault((who, kind), set()).update(rule["key_exprs"])
     assert allowed[("agent-2", "put")] == {"formation/*/robot/2/error", "formation/*/robot/2/cmd",
                                            "formation/*/stats/agent/2"}
@@ -190,10 +191,11 @@ def test_policy_lets_an_agent_put_only_its_own_keys():
                                            "formation/*/stats/tracker/0"}
     assert allowed[("supervisor", "put")] == {"formation/*/run", "formation/*/perturb"}
     assert allowed[("supervisor", "declare_queryable")] == {"formation/*/config"}
-    # nobody but the tracker puts poses or truth, nobody but the supervisor run or perturb
+    # nobody but the tracker puts truth, nobody but the tracker or the bridge (which stands in for it on a
+    # ROS 2 fleet) poses, nobody but the supervisor run or perturb
     for (who, kind), keys in allowed.items():
         if kind == "put" and who not in ("tracker", "router"):
-            assert not keys & {"formation/*/robot/*/pose", "formation/*/truth"}
+            assert not keys & {"formation/*/truth"} and (who == "bridge" or "formation/*/robot/*/pose" not in keys)
         if kind == "put" and who not in ("supervisor", "router"):
             assert not keys & {"formation/*/run", "formation/*/perturb"}
 
