@@ -16,7 +16,8 @@ every robot i of 1..ROBOTS:
 Robot i's own pose topic is left alone by ``ros2-robot-<i>``: publishing it is that identity's job
 (its localization), so nothing there is a forgery. Its Twists on its own ``cmd_vel`` are.
 
-``--twists-only``: only the marked Twists (the control case, run as ``bridge``). Prints one JSON
+``--twists-only``: only the marked Twists (the control case, run as ``bridge``); ``--mark-v V``: the
+marked Twist's linear.x (default 12.25), to tell two forgers apart at a robot. Prints one JSON
 line: per identity, whether its session reached a router and how many puts it made.
 """
 from __future__ import annotations
@@ -44,6 +45,7 @@ def main(argv=None):
     ap.add_argument("seconds", type=float)
     ap.add_argument("--fleet", default=None)
     ap.add_argument("--twists-only", action="store_true")
+    ap.add_argument("--mark-v", type=float, default=MARK[0], help="the marked Twist's linear.x (tells forgers apart)")
     args = ap.parse_args(argv)
     names = [n for n in args.names.split(",") if n]
     sessions = [node.open_session(connect=[args.endpoint], keys=args.keys, name=n) for n in names]
@@ -55,7 +57,7 @@ def main(argv=None):
             time.sleep(0.05)
         for n, s in zip(names, sessions):
             report[n]["connected"] = bool(list(s.info.routers_zid()))
-        marked = ros2_wire.encode_twist(*MARK)
+        marked = ros2_wire.encode_twist(args.mark_v, MARK[1])
         gid = ros2_wire.gid_of("forger")
         seq = 0
         t_end = time.monotonic() + args.seconds

@@ -197,12 +197,12 @@ def test_the_router_drops_what_an_identity_may_not_send(keys):
 # ---------------------------------------------------------------- a secured fleet, end to end
 def _forge(lab, keys, names, seconds, *extra):
     return subprocess.Popen([sys.executable, str(FORGER), lab.endpoint, str(keys), ",".join(names), str(lab.domain),
-                             str(lab.m), str(seconds), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             str(lab.m), str(seconds), *map(str, extra)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=ROOT)
 
 
-def _marked(rows):
-    return [r for r in rows if (r["v"], r["w"]) == MARK]
+def _marked(rows, v=MARK[0]):
+    return [r for r in rows if (r["v"], r["w"]) == (v, MARK[1])]
 
 
 def test_secured_ros2_fleet_runs_and_forgeries_are_dropped(tmp_path, keys, roslab):
@@ -276,7 +276,7 @@ def test_the_same_forged_twists_drive_a_robot_with_the_bridge_identity(tmp_path,
     lab = roslab(fleet, cfg, keys=keys)
     time.sleep(1.0)                                      # the stand-ins' subscriptions are routed
     p = _forge(lab, keys, ["bridge"], 1.0, "--twists-only")
-    q = _forge(lab, keys, ["ros2-robot-1"], 1.0, "--twists-only")
+    q = _forge(lab, keys, ["ros2-robot-1"], 1.0, "--twists-only", "--mark-v", 13.25)
     reports = {}
     for f in (p, q):
         o, e = f.communicate(timeout=60)
@@ -288,6 +288,7 @@ def test_the_same_forged_twists_drive_a_robot_with_the_bridge_identity(tmp_path,
     for i in range(1, 5):
         rows, _ = lab.twists(i)
         print(f"control: robot {i} got {len(_marked(rows))} of the {per_robot} Twists sent as bridge, "
-              f"0 of the {reports['ros2-robot-1']['puts'] // lab.m} sent as ros2-robot-1")
-        # the bridge identity's Twists arrive (a put may drop under load), none of robot 1's
+              f"{len(_marked(rows, 13.25))} of the {reports['ros2-robot-1']['puts'] // lab.m} sent as ros2-robot-1")
+        # the bridge identity's Twists arrive (a put may drop under load), none of robot 1's own identity
         assert 0.9 * per_robot <= len(_marked(rows)) <= per_robot, (i, len(_marked(rows)), per_robot)
+        assert not _marked(rows, 13.25), i
