@@ -208,16 +208,17 @@ def _marked(rows, v=MARK[0]):
 def test_secured_ros2_fleet_runs_and_forgeries_are_dropped(tmp_path, keys, roslab):
     """Router with mTLS and access control, stand-ins as ros2-robot-<i>, bridge, agents and supervisor with
     --keys; forgers with four valid identities that are not the bridge put Twists on every cmd_vel and poses on
-    every pose topic all through the run; the monitor watches with its own identity."""
+    every pose topic all through the run; the monitor watches with its own identity. Then the same run on the
+    simulated lab (a tracker with its own identity, up all along on the same fleet): P_total within 10 %."""
     fleet = "ros2sec"
-    cfg = _config(tmp_path, fleet, "ros2", 12.0)
-    lab = roslab(fleet, cfg, keys=keys)
+    cfg = _config(tmp_path, fleet, "ros2", 20.0)
+    lab = roslab(fleet, cfg, keys=keys, tracker=True)
     sup = lab.supervisor_async(cfg, tmp_path / "run")
     forgers = names = monitor = None
     try:
         lab.wait_moving()                              # the run has started: the robots are driven over TLS
         names = ["agent-1", "ros2-robot-1", "ros2-robot-2", "monitor"]
-        forgers = _forge(lab, keys, names, 8.0, "--fleet", fleet)
+        forgers = _forge(lab, keys, names, 15.0, "--fleet", fleet)
         monitor = subprocess.Popen(formation_cmd("monitor", "--connect", lab.endpoint, "--fleet", fleet, "--keys",
                                                  keys, "--once", "--json", "--window", 2),
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
@@ -233,7 +234,7 @@ def test_secured_ros2_fleet_runs_and_forgeries_are_dropped(tmp_path, keys, rosla
     forged = json.loads(f_out.strip().splitlines()[-1])
     # the forgers were in (valid certificates, connected to the router) and put hundreds of messages each
     assert all(forged[n]["connected"] for n in names), forged
-    assert all(forged[n]["puts"] > 500 for n in names), forged
+    assert all(forged[n]["puts"] > 1000 for n in names), forged
     print(f"forged puts (dropped at the router): {forged}")
 
     # the monitor watched the secured fleet with its read-only identity
@@ -260,6 +261,14 @@ def test_secured_ros2_fleet_runs_and_forgeries_are_dropped(tmp_path, keys, rosla
     with np.load(tmp_path / "run" / "record.npz") as z:
         meas = z["pose_meas"]
     assert not (np.abs(meas[..., :2] - 9.0) < 1.0).any()        # no forged (9, 9) pose was ever measured
+    sim = lab.supervisor(_config(tmp_path, fleet, "sim", 20.0), tmp_path / "sim")
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    ref = summary(tmp_path / "sim")
+    assert ref["truth"] == "simulated lab" and ref["error"] is None
+    lat = s["latency_ms"]["pose_to_command"]
+    print(f"secured: P_total ros2 {s['P_total']:.4f} sim {ref['P_total']:.4f}; pose to command p50 "
+          f"{lat['p50']:.1f} ms p99 {lat['p99']:.1f} ms; bridge rejected {bad}")
+    assert s["P_total"] == pytest.approx(ref["P_total"], rel=0.10)
     lab.stop()
     for i in range(1, 5):
         rows, summ = lab.twists(i)
