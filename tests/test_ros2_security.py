@@ -208,11 +208,11 @@ def _marked(rows, v=MARK[0]):
 def test_secured_ros2_fleet_runs_and_forgeries_are_dropped(tmp_path, keys, roslab):
     """Router with mTLS and access control, stand-ins as ros2-robot-<i>, bridge, agents and supervisor with
     --keys; forgers with four valid identities that are not the bridge put Twists on every cmd_vel and poses on
-    every pose topic all through the run; the monitor watches with its own identity. Then the same run on the
-    simulated lab (a tracker with its own identity, up all along on the same fleet): P_total within 10 %."""
+    every pose topic all through the run; the monitor watches with its own identity. (P_total against the
+    simulated lab is test_ros2_bridge's: the keys change no value, and a load stall of either run moves it.)"""
     fleet = "ros2sec"
     cfg = _config(tmp_path, fleet, "ros2", 20.0)
-    lab = roslab(fleet, cfg, keys=keys, tracker=True)
+    lab = roslab(fleet, cfg, keys=keys)
     sup = lab.supervisor_async(cfg, tmp_path / "run")
     forgers = names = monitor = None
     try:
@@ -259,21 +259,22 @@ def test_secured_ros2_fleet_runs_and_forgeries_are_dropped(tmp_path, keys, rosla
     assert set(bad) <= {"stale pose"}, bad
     assert s["rejected_messages"] == sum(bad.values()), s["rejected_by_reason"]
     with np.load(tmp_path / "run" / "record.npz") as z:
-        meas = z["pose_meas"]
+        meas, rec_cmd = z["pose_meas"], z["cmd"]
     assert not (np.abs(meas[..., :2] - 9.0) < 1.0).any()        # no forged (9, 9) pose was ever measured
-    sim = lab.supervisor(_config(tmp_path, fleet, "sim", 20.0), tmp_path / "sim")
-    assert sim.returncode == 0, sim.stdout + sim.stderr
-    ref = summary(tmp_path / "sim")
-    assert ref["truth"] == "simulated lab" and ref["error"] is None
     lat = s["latency_ms"]["pose_to_command"]
-    print(f"secured: P_total ros2 {s['P_total']:.4f} sim {ref['P_total']:.4f}; pose to command p50 "
-          f"{lat['p50']:.1f} ms p99 {lat['p99']:.1f} ms; bridge rejected {bad}")
-    assert s["P_total"] == pytest.approx(ref["P_total"], rel=0.10)
+    print(f"secured: P_total {s['P_total']:.4f}; pose to command p50 {lat['p50']:.1f} ms p99 {lat['p99']:.1f} ms; "
+          f"bridge rejected {bad}")
     lab.stop()
     for i in range(1, 5):
         rows, summ = lab.twists(i)
         assert summ["bad_attachment"] == 0 and not _marked(rows), (i, summ, _marked(rows)[:2])
-        assert sum(1 for r in rows if r["v"] or r["w"]) >= 0.95 * frames, i
+        moving = [r for r in rows if r["v"] or r["w"]]
+        assert len(moving) >= 0.95 * frames, i
+        # the Twists the robot got are its agent's commands, to the bit
+        cmd = rec_cmd[:, i - 1]
+        ok = ~np.isnan(cmd[:, 0])
+        got = {(r["v"], r["w"]) for r in moving}
+        assert sum((float(v), float(w)) in got for v, w in cmd[ok]) >= 0.95 * ok.sum(), i
         assert rows[-1]["v"] == 0.0 and rows[-1]["w"] == 0.0
 
 
