@@ -14,6 +14,7 @@ sent a zero Twist when the run ends, is aborted or the bridge stops, when its po
 :data:`gate.POSE_TIMEOUT` (it is reported missing and not driven until they come back), and when
 its commands stop for :data:`gate.COMMAND_TIMEOUT` (watchdog). The logic is :class:`gate.Gate`.
 ``formation.bridge.guard`` sends the zero Twists if this process dies without doing so (SIGKILL).
+With ``--keys`` both speak mutual TLS as identity ``bridge`` (:mod:`formation.security`).
 """
 from __future__ import annotations
 

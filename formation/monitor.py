@@ -1,6 +1,8 @@
 """``formation monitor``: a passive, live table of every key of a fleet (``ros2 topic hz/bw`` for all at once).
 
-It subscribes to ``formation/<fleet>/**`` and to the liveliness tokens, and publishes nothing.
+It subscribes to ``formation/<fleet>/**`` and to the liveliness tokens, and publishes nothing. With
+``--keys`` it speaks mutual TLS as identity ``monitor``, which a secured router lets subscribe, query
+``config`` and watch liveliness, and nothing else (:func:`formation.security.permissions`).
 Over a sliding window of W seconds of wall clock (``--window``, default 2 s) it reports, per key,
 per robot and per link:
 
