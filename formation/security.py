@@ -374,7 +374,7 @@ def apply(conf, keys, name, mode):
 
 
 # ---------------------------------------------------------------- the ROS 2 side
-def ros2_session(keys, robot: int, connect, key_dir=None) -> dict:
+def ros2_session(keys, robot: int, connect, key_dir=None, router_listen=None) -> dict:
     """The Zenoh session config of robot ``robot``'s rmw_zenoh nodes behind a secured router.
 
     A ROS 2 node reads it from ``ZENOH_SESSION_CONFIG_URI`` (rmw_zenoh_cpp; in place of its
@@ -387,36 +387,52 @@ def ros2_session(keys, robot: int, connect, key_dir=None) -> dict:
     * ``transport/link/tls``: the CA, and the certificate and key of ``ros2-robot-<robot>``
       (mutual TLS, the router's name checked). ``key_dir``: where those three files are on the
       robot (default: the keys folder, absolute).
+
+    With ``router_listen`` (endpoints, e.g. ``tcp/127.0.0.1:7447``) it is instead the config of a
+    router *on the robot* (``rmw_zenohd``, ``ZENOH_ROUTER_CONFIG_URI``): its nodes stay rmw_zenoh's
+    default peers on that router, which listens there (keep it to the robot: nothing checks who
+    connects to it) and links to the fleet router as ``ros2-robot-<robot>``; gossip stays on so the
+    robot's own peers find each other.
     """
     name = ros2_robot_name(robot)
     for path, what in ((cert_path(keys, CA), "the CA certificate"), (cert_path(keys, name), f"the certificate of {name}"),
                        (key_path(keys, name), f"the private key of {name}")):
         _need(path, what)
     where = os.path.abspath(keys) if key_dir is None else key_dir
+    tls = {"root_ca_certificate": os.path.join(where, f"{CA}.pem"), "enable_mtls": True,
+           "verify_name_on_connect": True,
+           "connect_certificate": os.path.join(where, f"{name}.pem"),
+           "connect_private_key": os.path.join(where, f"{name}.key")}
+    if router_listen:
+        local = list(router_listen)
+        protocols = ["tls"] + sorted({e.partition("/")[0] for e in local} - {"tls"})
+        return {"mode": "router",
+                "connect": {"endpoints": tls_endpoints(connect), "timeout_ms": -1,
+                            "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
+                "listen": {"endpoints": local},
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+                "transport": {"link": {"protocols": protocols, "tls": tls}}}
     return {"mode": "client",
             # wait for the router (a robot may boot first), retrying as the fleet's roles do
             "connect": {"endpoints": tls_endpoints(connect), "timeout_ms": -1,
                         "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
             "listen": {"endpoints": []},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-            "transport": {"link": {"protocols": ["tls"], "tls": {
-                "root_ca_certificate": os.path.join(where, f"{CA}.pem"), "enable_mtls": True,
-                "verify_name_on_connect": True,
-                "connect_certificate": os.path.join(where, f"{name}.pem"),
-                "connect_private_key": os.path.join(where, f"{name}.key")}}}}
+            "transport": {"link": {"protocols": ["tls"], "tls": tls}}}
 
 
 def cmd_ros2_session(args) -> int:
     import sys
     try:
-        conf = ros2_session(args.keys, args.robot, args.connect, args.key_dir)
+        conf = ros2_session(args.keys, args.robot, args.connect, args.key_dir, args.router_listen)
     except SecurityError as exc:
         print(f"formation ros2-session: error: {exc}", file=sys.stderr)
         return 2
     text = json.dumps(conf, indent=2) + "\n"
     if args.out:
         _write_private(args.out, text.encode())
-        print(f"export RMW_IMPLEMENTATION=rmw_zenoh_cpp ZENOH_SESSION_CONFIG_URI={os.path.abspath(args.out)}")
+        var = "ZENOH_ROUTER_CONFIG_URI" if args.router_listen else "ZENOH_SESSION_CONFIG_URI"
+        print(f"export RMW_IMPLEMENTATION=rmw_zenoh_cpp {var}={os.path.abspath(args.out)}")
     else:
         sys.stdout.write(text)
     return 0
@@ -430,6 +446,9 @@ def add_ros2_session_parser(sub):
                    help="the fleet router as the robot reaches it, tls/HOST:PORT (repeatable)")
     p.add_argument("--key-dir", default=None, metavar="PATH",
                    help="where ca.pem and the robot's .pem/.key are on the robot (default: the keys folder)")
+    p.add_argument("--router-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="make the config of a router on the robot (rmw_zenohd, ZENOH_ROUTER_CONFIG_URI) listening "
+                        "here for the robot's own nodes, e.g. tcp/127.0.0.1:7447, and linked to the fleet router")
     p.add_argument("--out", default=None, metavar="FILE",
                    help="write the config here (0600; .json5) and print the environment to set; default stdout")
     p.set_defaults(func=cmd_ros2_session)

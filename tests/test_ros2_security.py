@@ -331,3 +331,90 @@ def test_secured_guard_stops_every_robot_when_the_bridge_is_killed(tmp_path, key
             sup.wait(30)
         except subprocess.TimeoutExpired:
             sup.kill()
+
+
+_ROBOT_ROUTER = """
+import signal, sys, threading, zenoh
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
+s = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
+print("up", flush=True)
+try:
+    stop.wait()
+finally:
+    s.close()
+"""
+
+
+def test_a_robot_with_its_own_router_linked_as_its_identity(tmp_path, keys):
+    """The other shape: robot 1 keeps a router of its own (as rmw_zenohd would, from the config of
+    `formation ros2-session --router-listen`), its node a default peer on it over plain TCP; that router links
+    to the fleet's secured router as ros2-robot-1. The bridge's Twists reach the robot and its poses the
+    bridge; Twists put into the fleet router as ros2-robot-1 or ros2-robot-2 do not. Put straight into the
+    robot's own router (no access control there) they do: that listener must stay on the robot."""
+    port, lport = launch.free_port(), launch.free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    conf = tmp_path / "robot1-router.json5"
+    p = run_cli("ros2-session", "--keys", keys, "--robot", 1, "--connect", ep, "--router-listen",
+                f"tcp/127.0.0.1:{lport}", "--out", conf)
+    assert "ZENOH_ROUTER_CONFIG_URI=" in p.stdout
+    c = json.loads(conf.read_text())
+    assert c["mode"] == "router" and c["listen"]["endpoints"] == [f"tcp/127.0.0.1:{lport}"]
+    assert c["transport"]["link"]["protocols"] == ["tls", "tcp"] and c["scouting"]["gossip"]["enabled"] is True
+    log = tmp_path / "twists1.jsonl"
+    procs, sessions = [], []
+    try:
+        procs.append(subprocess.Popen(formation_cmd("router", "--listen", ep, "--keys", keys), cwd=ROOT,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        launch.wait_port(port, 10, procs[0])
+        procs.append(subprocess.Popen([sys.executable, "-c", _ROBOT_ROUTER, str(conf)], cwd=ROOT,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        launch.wait_port(lport, 10, procs[1])
+        out = tmp_path / "robot1.log"
+        with open(out, "wb") as f:
+            robot = subprocess.Popen([sys.executable, str(ROOT / "tests" / "ros2_robot.py"), "--router",
+                                      f"127.0.0.1:{lport}", "--domain", "0", "--robot", "1", "--log", str(log)],
+                                     cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+        procs.append(robot)
+        t_end = time.monotonic() + 30
+        while b": up" not in out.read_bytes():
+            assert robot.poll() is None and time.monotonic() < t_end, out.read_text()
+            time.sleep(0.05)
+        bridge = node.open_session(connect=[ep], keys=keys, name="bridge")
+        sessions.append(bridge)
+        poses = []
+        pose_sub = bridge.declare_subscriber(ros2_wire.topic_key(0, "/robot1/pose", ros2_wire.POSE_STAMPED),
+                                             lambda s: poses.append(len(s.payload.to_bytes())))
+        senders = {"bridge": (bridge, 0.05)}
+        for name, v in (("ros2-robot-1", 12.25), ("ros2-robot-2", 13.25)):
+            senders[name] = (node.open_session(connect=[ep], keys=keys, name=name), v)
+            sessions.append(senders[name][0])
+        local = node.open_session(connect=[f"tcp/127.0.0.1:{lport}"])          # on the robot's own network
+        sessions.append(local)
+        senders["robot's router, no key"] = (local, 14.25)
+        time.sleep(1.5)
+        key = ros2_wire.topic_key(0, "/robot1/cmd_vel", ros2_wire.TWIST)
+        for n in range(20):
+            for s, v in senders.values():
+                s.put(key, ros2_wire.encode_twist(v, 0.1), attachment=ros2_wire.attachment(n + 1, time.time_ns(),
+                                                                                           bytes(16)))
+            time.sleep(0.02)
+        time.sleep(1.0)
+        node.close_quietly(pose_sub)
+        robot.send_signal(signal.SIGTERM)
+        robot.wait(15)
+        rows = [json.loads(line) for line in log.read_text().splitlines()]
+        got = {name: sum(1 for r in rows if r.get("v") == v) for name, (_s, v) in senders.items()}
+        print(f"robot with its own router: Twists received by sender {got}, its poses at the bridge {len(poses)}")
+        assert got == {"bridge": 20, "ros2-robot-1": 0, "ros2-robot-2": 0, "robot's router, no key": 20}, got
+        assert len(poses) > 10 and set(poses) == {84}          # its PoseStamped (84 bytes) reach the bridge
+    finally:
+        for s in sessions:
+            s.close()
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.terminate()
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
