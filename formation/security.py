@@ -21,9 +21,11 @@ With ``--keys DIR`` a role speaks TLS only (``tls/HOST:PORT``; a ``tcp/`` endpoi
 is turned into ``tls/``), presents its own certificate and checks the peer's
 against the CA; the router demands a client certificate (``enable_mtls``) and
 enforces the policy: default deny, and each identity may put, subscribe,
-declare and query only the keys of :func:`permissions`. Keys are matched as
-fleet-independent patterns (``formation/*/...``), so one folder serves every
-fleet; the ROS 2 keys likewise match any domain (``<domain>/...``, ``@ros2_lv/<domain>/...``). Clients check that the router's certificate names the host they dial
+declare and query only the keys of :func:`permissions`, less those of
+:func:`denials` (deny wins). Keys are matched as fleet-independent patterns
+(``formation/*/...``), so one folder serves every fleet; the ROS 2 keys likewise
+match any domain (``<domain>/...``, ``@ros2_lv/<domain>/...``). Clients check
+that the router's certificate names the host they dial
 (``verify_name_on_connect``): the router's certificate carries the names and
 addresses of :data:`ROUTER_HOSTS` plus any ``--router-host``.
 
