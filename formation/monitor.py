@@ -1,6 +1,8 @@
 """``formation monitor``: a passive, live table of every key of a fleet (``ros2 topic hz/bw`` for all at once).
 
-It subscribes to ``formation/<fleet>/**`` and to the liveliness tokens, and publishes nothing.
+It subscribes to ``formation/<fleet>/**`` and to the liveliness tokens, and publishes nothing. With
+``--keys`` it speaks mutual TLS as identity ``monitor``, which a secured router lets subscribe, query
+``config`` and watch liveliness, and nothing else (:func:`formation.security.permissions`).
 Over a sliding window of W seconds of wall clock (``--window``, default 2 s) it reports, per key,
 per robot and per link:
 
@@ -199,10 +201,12 @@ def _current_run(session, fleet, meter):
 
 
 def _open(args):
+    keys = getattr(args, "keys", None)
+    name = "monitor" if keys else None
     if not args.once:
-        return node.open_session(connect=args.connect)
+        return node.open_session(connect=args.connect, keys=keys, name=name)
     import zenoh
-    conf = node.config("client", args.connect)
+    conf = node.config("client", args.connect, keys=keys, name=name)
     conf.insert_json5("connect/timeout_ms", str(int(ONCE_CONNECT_TIMEOUT * 1000)))
     try:
         return zenoh.open(conf)
