@@ -51,6 +51,9 @@ def config(mode="peer", connect=(), listen=(), keys=None, name=None) -> zenoh.Co
         # RETRY_INIT_MS, growing to at most RETRY_MAX_MS; measured in README "Reliability"
         conf.insert_json5("connect/retry", json.dumps({"period_init_ms": RETRY_INIT_MS, "period_max_ms": RETRY_MAX_MS,
                                                         "period_increase_factor": 1.5}))
+    if mode == "router":
+        from . import router_limits      # oversized junk on the fleet's keys stops at the router
+        router_limits.apply(conf)
     if keys:
         security.apply(conf, keys, name, mode)
     return conf
@@ -71,8 +74,10 @@ _TAKE = object()   # marks a queued event whose value is taken from its subscrip
 #: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
 FIFO_BOUND = 4096
 #: frames a "latest" subscription keeps queued per key: a receiver stalled for up to this many
-#: frames (a loaded machine) still handles every one in order; anything older is superseded
-LATEST_DEPTH = 8
+#: frames (a loaded machine) still handles every one in order; anything older is superseded. About 1 s
+#: of realtime frames: on 2 loaded cores the fuzz drill measured a 0.5 s delivery stall releasing 17
+#: poses at once, of which a depth of 8 lost 9 commands per robot (README "Reliability")
+LATEST_DEPTH = 32
 
 
 class Inbox:

@@ -193,8 +193,11 @@ class Supervisor:
             else:
                 self.alive.discard(ident)
                 if self.run is not None and ident[0] != "supervisor":
-                    self.lost_since[ident] = time.perf_counter()
-                    self._event(f"{ident[0]} {ident[1]} lost (liveliness token gone)")
+                    if self.t_run is None:
+                        self._gone_before_start(ident)
+                    else:
+                        self.lost_since[ident] = time.perf_counter()
+                        self._event(f"{ident[0]} {ident[1]} lost (liveliness token gone)")
             return
         if self.run is None:
             return
@@ -239,6 +242,20 @@ class Supervisor:
                 return
             msg["_t"] = time.perf_counter()
             self.replies.setdefault(who, {})[msg["op"]] = msg
+
+    def _gone_before_start(self, ident):
+        """A participant's token went during the handshake (restarted between runs of a sweep): what it
+        answered no longer counts, so the run waits for its successor to be ready; the run has not
+        started, so nothing of it is lost."""
+        self.replies.pop(ident, None)
+        self._event(f"{ident[0]} {ident[1]} went away before the start (liveliness token gone); "
+                    "the run waits for it to be ready again")
+
+    def _settle(self, most=10_000):
+        """Handle the events already queued (a participant that went away between runs), without waiting."""
+        for _ in range(most):
+            if self.pump(0) is None:
+                return
 
     def _wait(self, done, timeout, what, resend=None):
         """Pump events until ``done()`` or timeout (RunFailed naming ``what()``)."""
@@ -289,17 +306,23 @@ class Supervisor:
     def _handshake(self, run, cfg, needed):
         """Prepare (until every participant is ready), then hand the tracker the perturbations."""
         prepare = wire.encode_prepare(run, cfg, self.name)
-        self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
-                   PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready"))
-                   + "".join(f" ({b})" for b in self._busy(needed)[:3]),
-                   resend=lambda: self.run_pub.put(prepare))
-        self._check_errors(needed)
-        if needed[0] != ("tracker", 0):
-            return                          # the bridge: real robots take no perturbations
-        seq = uuid.uuid4().hex[:6]          # the tracker answers each perturb message by its seq
-        perturb = wire.encode_perturb(run, seq, cfg["perturbation"])
-        self._wait(lambda: self._perturb_answer(seq) is not None, PREPARE_TIMEOUT,
-                   lambda: "the tracker to take the perturbations", resend=lambda: self.perturb_pub.put(perturb))
+        lab = needed[0]
+        while True:
+            self._wait(lambda: not self._missing(needed, "ready") or self._refusals(needed, 3 * RESEND),
+                       PREPARE_TIMEOUT, lambda: "ready from " + self._names(self._missing(needed, "ready"))
+                       + "".join(f" ({b})" for b in self._busy(needed)[:3]),
+                       resend=lambda: self.run_pub.put(prepare))
+            self._check_errors(needed)
+            if lab != ("tracker", 0):
+                return                      # the bridge: real robots take no perturbations
+            seq = uuid.uuid4().hex[:6]      # the tracker answers each perturb message by its seq
+            perturb = wire.encode_perturb(run, seq, cfg["perturbation"])
+            self._wait(lambda: self._perturb_answer(seq) is not None or self._missing([lab], "ready"),
+                       PREPARE_TIMEOUT, lambda: "the tracker to take the perturbations",
+                       resend=lambda: self.perturb_pub.put(perturb))
+            if not self._missing([lab], "ready"):
+                break
+            # the tracker went away before it took them (_gone_before_start): prepare its successor
         answer = self._perturb_answer(seq)
         if answer["op"] == "perturb-error":
             raise RunFailed(f"tracker refused the perturbations: {answer.get('why')}")
@@ -319,6 +342,7 @@ class Supervisor:
         needed = [lab_role(cfg)] + [("agent", i) for i in range(1, m + 1)]
         absent = lambda: (self._names([w for w in needed if w not in self.alive])  # noqa: E731
                           + f" (alive on fleet {self.fleet!r} through the same router?)")
+        self._settle()                       # who went away since the last run
         self._wait(lambda: all(w in self.alive for w in needed), wait_alive, absent)
 
         run = uuid.uuid4().hex[:8]

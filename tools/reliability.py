@@ -278,6 +278,46 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
     return res
 
 
+def sweep_text(fleet, duration, realtime=False):
+    """A sweep of two runs (topologies F then A) on the drills' fleet."""
+    return config_text(fleet, duration, realtime) + '[sweep]\ntopologies = ["F", "A"]\n'
+
+
+def drill_tracker_restart_in_sweep(fleet, tmp, gap=1.0, timeout=120):
+    """A sweep of two lockstep runs; the tracker SIGKILLed once the first run's record is written (the
+    supervisor then draws its figures and moves on to the second run) and started again ``gap`` s later.
+
+    Returns both runs' summaries against the reference runner's, the trackers' pids and what the second
+    run's summary says (processes, events, complete)."""
+    cfg = tmp / "sweep-restart.toml"
+    cfg.write_text(sweep_text(fleet.fleet, 2.0))
+    out = tmp / "sweep-restart"
+    sup = fleet.supervisor(cfg, out, wait=60)
+    first, second = out / "runs" / "F", out / "runs" / "A"
+    old_pid = fleet.procs["tracker"].pid
+    t_end = time.monotonic() + timeout
+    while not (first / "record.npz").exists() and time.monotonic() < t_end and sup.poll() is None:
+        time.sleep(0.01)
+    killed_before_second = not (second / "record.npz").exists() and (first / "record.npz").exists()
+    fleet.kill("tracker")
+    time.sleep(gap)
+    new_pid = fleet.spawn("tracker", "tracker", "--connect", fleet.endpoint, "--fleet", fleet.fleet).pid
+    o, e = sup.communicate(timeout=timeout)
+    ref = tmp / "sweep-restart-ref"
+    subprocess.run(_cmd("sweep", "--config", cfg, "--out", ref, "--runner", "reference", "--no-figures",
+                        "--no-run-figures"), check=True, capture_output=True, cwd=ROOT, timeout=120)
+    runs = {}
+    for name in ("F", "A"):
+        got = summary(out / "runs" / name)
+        trackers = [p["pid"] for p in got["processes"] if p["role"] == "tracker"]
+        runs[name] = {"error": got["error"], "complete": got["complete"], "degraded": got["degraded"],
+                      "events": [ev["event"] for ev in got["events"]], "tracker_pid": trackers[0] if trackers else None,
+                      "agent_pids": sorted(p["pid"] for p in got["processes"] if p["role"] == "agent"),
+                      "bit_identical": same(got, summary(ref / "runs" / name))}
+    return {"supervisor_exit": sup.returncode, "stderr": e.strip().splitlines()[-3:], "old_tracker": old_pid,
+            "new_tracker": new_pid, "killed_before_second": killed_before_second, "runs": runs}
+
+
 def drill_two_supervisors(fleet, tmp):
     cfg = tmp / "two.toml"
     cfg.write_text(config_text(fleet.fleet, 6.0))
