@@ -74,10 +74,11 @@ _TAKE = object()   # marks a queued event whose value is taken from its subscrip
 #: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
 FIFO_BOUND = 4096
 #: frames a "latest" subscription keeps queued per key: a receiver stalled for up to this many
-#: frames (a loaded machine) still handles every one in order; anything older is superseded. About 1 s
-#: of realtime frames: on 2 loaded cores the fuzz drill measured a 0.5 s delivery stall releasing 17
-#: poses at once, of which a depth of 8 lost 9 commands per robot (README "Reliability")
-LATEST_DEPTH = 32
+#: frames (a loaded machine) still handles every one in order; anything older is superseded.
+#: Deeper was worse under load: with 32, three of 17 fuzzed realtime drills on 2 loaded cores stopped
+#: delivering for 20 s and failed (a stall's whole backlog then goes out as errors and commands at
+#: once), none of 22 with 8 (README "Reliability")
+LATEST_DEPTH = 8
 
 
 class Inbox:

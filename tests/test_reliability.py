@@ -1,5 +1,6 @@
 """Reliability on real processes (loopback, every wait bounded): hostile messages, a flood, the fuzz,
-an agent restarted mid-run, a router restarted mid-run, two supervisors on one fleet.
+an agent restarted mid-run, a router restarted mid-run, two supervisors on one fleet, a tracker
+restarted between the runs of a sweep.
 
 The drills live in tools/reliability.py (``measure`` prints the same figures for the README).
 """
@@ -7,18 +8,18 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
 import pytest
 
+from formation import launch, node, wire
 from runtime_helpers import ROOT
 
 sys.path.insert(0, str(ROOT / "tools"))
 import reliability as drills  # noqa: E402
 
 RSS_MAX_MB = 150.0
-#: realtime frames (of 300 per robot) a robot may miss while a fuzz, a flood and the injectors share the
-#: 2 cores with it: 0 on a quiet machine, 12-14 measured under heavy load from parallel work; a message
-#: that silences a robot (the 2^62 pose did) costs hundreds
+#: realtime frames (of 300 per robot) the other robots may miss while agent 3 restarts under heavy load
 REALTIME_MISSING_MAX = 30
 
 
@@ -41,12 +42,26 @@ def test_hostile_messages_flood_and_fuzz_leave_lockstep_bit_identical(fleet, tmp
         assert reasons.get(why), (why, reasons)
     assert all(mb is not None and mb < RSS_MAX_MB for mb in r["rss_mb"].values()), r["rss_mb"]
     assert r["complete"] is False and any(d.startswith("rejected") for d in r["degraded"])
+    # the 900 kB junk on robot/1/pose stopped at the router: agent 1 never had to take one in
+    assert r["sent"]["flood 900 kB on robot/1/pose"] >= 100, r["sent"]
+    assert not r["rejected_by_process"]["agent 1"].get("oversized"), r["rejected_by_process"]["agent 1"]
 
 
 def test_hostile_messages_cost_no_command_in_realtime(fleet, tmp_path):
+    """No frame without a command caused by the hostile messages themselves: the hostile run misses no
+    more than the same run without them, on the same fleet just before, except frames shed after a
+    delivery stall (a pose superseded by newer ones while the receiver could not keep up: CPU
+    contention on 2 loaded cores, which the fuzzers add to; counted in ``superseded``). A message that
+    silences a robot (the 2^62 pose did: 457 frames), junk that evicts a real message or a real one
+    rejected would cost frames beyond that."""
+    clean = drills.drill_hostile(fleet, tmp_path, realtime=True, hostile=False)
     r = drills.drill_hostile(fleet, tmp_path, realtime=True)
-    assert r["supervisor_exit"] == 0, r
-    assert all(n <= REALTIME_MISSING_MAX for n in r["missing_frames"].values()), r["missing_frames"]
+    assert clean["supervisor_exit"] == 0 and r["supervisor_exit"] == 0, (clean, r)
+    assert r["fuzz_messages"] >= 10_000 and r["rejected_messages"] >= 10_000
+    caused = sum(r["missing_frames"].values()) - sum(clean["missing_frames"].values())
+    assert caused <= r["superseded"], {"fuzzed": r["missing_frames"], "clean": clean["missing_frames"],
+                                       "load": r["load"], "superseded": (r["superseded"], clean["superseded"])}
+    assert "overflow" not in r["rejected_by_reason"], r["rejected_by_reason"]   # junk never fills a queue
     assert all(r["alive"].values()), r["alive"]
     assert all(mb < RSS_MAX_MB for mb in r["rss_mb"].values()), r["rss_mb"]
 
@@ -86,6 +101,50 @@ def test_second_supervisor_is_refused_and_the_first_unaffected(fleet, tmp_path):
     assert r["second_exit"] == 1
     assert f"fleet {fleet.fleet!r} already has a supervisor: run " in r["second_stderr"][0], r
     assert r["first_bit_identical"]
+
+
+def test_tracker_restarted_between_sweep_runs_is_picked_up(fleet, tmp_path):
+    r = drills.drill_tracker_restart_in_sweep(fleet, tmp_path)
+    assert r["supervisor_exit"] == 0, r
+    assert r["killed_before_second"], r                     # the kill fell between the two runs
+    first, second = r["runs"]["F"], r["runs"]["A"]
+    assert first["tracker_pid"] == r["old_tracker"] and second["tracker_pid"] == r["new_tracker"], r
+    assert first["agent_pids"] == second["agent_pids"]      # the agents served both runs
+    for run in (first, second):
+        assert run["error"] is None and run["bit_identical"], r
+        assert run["complete"] and run["degraded"] == [], run   # a restart between runs loses nothing
+        assert not any("lost" in e for e in run["events"]), run["events"]
+
+
+def test_router_drops_oversized_messages_on_the_fleet_keys():
+    """The router's per-key size limits (formation/router_limits.py): a message over its key's limit is
+    not routed, one at the limit is, and the link goes on after a drop."""
+    ep = f"tcp/127.0.0.1:{launch.free_port()}"
+    router = node.open_session(listen=[ep], mode="router")
+    rx, tx = node.open_session(connect=[ep]), node.open_session(connect=[ep])
+    got = []
+    sub = rx.declare_subscriber("formation/**", lambda s: got.append((str(s.key_expr), len(s.payload))))
+    try:
+        time.sleep(0.3)
+        sent = [(wire.pose_key("f", 1), wire.DATA_MAX), (wire.pose_key("f", 1), wire.DATA_MAX + 1),
+                (wire.error_key("f", 2), wire.DATA_MAX + 1), (wire.cmd_key("f", 3), 900 * 1024),
+                (wire.cmd_key("f", 3), 200), (wire.truth_key("f"), 900 * 1024),
+                (wire.stats_key("f", "agent", 1), wire.STATS_MAX), (wire.stats_key("f", "agent", 1), wire.STATS_MAX + 1),
+                (wire.pose_key("f", 1), 100)]
+        for key, n in sent:
+            tx.put(key, b"x" * n)
+        want = [(k, n) for k, n in sent if n <= (wire.DATA_MAX if k.rsplit("/", 1)[1] in ("pose", "error", "cmd")
+                                                  else wire.STATS_MAX)]
+        t_end = time.monotonic() + 10
+        while len(got) < len(want) and time.monotonic() < t_end:
+            time.sleep(0.05)
+        time.sleep(0.3)                          # anything dropped would have come by now
+        assert got == want
+    finally:
+        sub.undeclare()
+        rx.close()
+        tx.close()
+        router.close()
 
 
 def test_killed_supervisor_leaves_no_lock(tmp_path):

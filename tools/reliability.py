@@ -10,9 +10,12 @@
     python tools/reliability.py measure [--out DIR]
         Starts its own router, tracker, 4 agents and supervisors on a free loopback port and measures:
         the hostile lockstep run against `formation reference` (bit-identical? rejected counts, RSS of
-        every process), agent 3 killed and restarted in realtime (resume time), the router killed and
-        restarted in lockstep (bit-identical?) and in realtime (truth frames missing, resume time),
-        two supervisors on one fleet. Prints one JSON document.
+        every process), the same realtime run without and then with the hostile messages (frames
+        without a command in each: what the fuzz costs beyond the machine's load), agent 3 killed and
+        restarted in realtime (resume time), the router killed and restarted in lockstep
+        (bit-identical?) and in realtime (truth frames missing, resume time), two supervisors on one
+        fleet, the tracker killed and restarted between the two runs of a sweep. Prints one JSON
+        document.
 """
 from __future__ import annotations
 
@@ -203,24 +206,32 @@ def wait_frames(sup_out_fleet_session, fleet, n_frames, timeout):
     return len(got) >= n_frames
 
 
-def drill_hostile(fleet, tmp, realtime=False):
-    """The single messages, the far-future pose, the flood and tests/chaos.py's fuzz during one run."""
-    name = "hostile-rt" if realtime else "hostile"
+def drill_hostile(fleet, tmp, realtime=False, hostile=True):
+    """The single messages, the far-future pose, the flood and tests/chaos.py's fuzz during one run.
+
+    ``hostile=False``: the same run without any of them (on the same fleet, so under the same machine
+    load), to tell what the fuzz costs from what the load alone costs."""
+    name = ("hostile" if hostile else "clean") + ("-rt" if realtime else "")
     cfg = tmp / f"{name}.toml"
     cfg.write_text(config_text(fleet.fleet, 10.0, realtime=realtime))
     sup = fleet.supervisor(cfg, tmp / name)
-    chaos = subprocess.Popen([sys.executable, str(ROOT / "tests" / "chaos.py"), fleet.endpoint, fleet.fleet, "6", "4"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    inj = subprocess.run([sys.executable, str(Path(__file__)), "inject", fleet.endpoint, fleet.fleet, "4"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)
-    fuzz_out, _ = chaos.communicate(timeout=60)
+    inj, fuzz_out = None, "0"
+    if hostile:
+        chaos = subprocess.Popen([sys.executable, str(ROOT / "tests" / "chaos.py"), fleet.endpoint, fleet.fleet, "6",
+                                  "4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        inj = subprocess.run([sys.executable, str(Path(__file__)), "inject", fleet.endpoint, fleet.fleet, "4"],
+                             capture_output=True, text=True, cwd=ROOT, timeout=60)
+        fuzz_out, _ = chaos.communicate(timeout=60)
     out, err = sup.communicate(timeout=120)
     got = summary(tmp / name)
     ref = reference(tmp / f"{name}.toml", tmp / f"{name}-ref") if not realtime else None
-    return {"sent": json.loads(inj.stdout.strip().splitlines()[-1]) if inj.returncode == 0 else inj.stderr,
-            "fuzz_messages": int(fuzz_out.strip() or 0), "missing_frames": got["missing_frames"],
+    sent = None if inj is None else json.loads(inj.stdout.strip().splitlines()[-1]) if inj.returncode == 0 \
+        else inj.stderr
+    return {"sent": sent, "fuzz_messages": int(fuzz_out.strip() or 0), "missing_frames": got["missing_frames"],
             "supervisor_exit": sup.returncode, "bit_identical": same(got, ref) if ref else None,
             "rejected_messages": got["rejected_messages"], "rejected_by_reason": got["rejected_by_reason"],
+            "rejected_by_process": got["rejected_by_process"], "tracker": got["tracker"],
+            "superseded": got["reliability"]["superseded"], "load": os.getloadavg(),
             "alive": {n: p.poll() is None for n, p in fleet.procs.items()}, "rss_mb": fleet.rss(),
             "complete": got["complete"], "degraded": got["degraded"]}
 
@@ -368,11 +379,13 @@ def measure(out_dir):
     fleet = Fleet(tmp, 4, f"rel{os.getpid()}", env=LIVE_ENV)
     try:
         res = {"hostile": drill_hostile(fleet, tmp),
+               "clean_realtime": drill_hostile(fleet, tmp, realtime=True, hostile=False),
                "hostile_realtime": drill_hostile(fleet, tmp, realtime=True),
                "agent_restart": drill_agent_restart(fleet, tmp),
                "router_restart_lockstep": drill_router_restart(fleet, tmp, realtime=False),
                "router_restart_realtime": drill_router_restart(fleet, tmp, realtime=True),
-               "two_supervisors": drill_two_supervisors(fleet, tmp)}
+               "two_supervisors": drill_two_supervisors(fleet, tmp),
+               "tracker_restart_in_sweep": drill_tracker_restart_in_sweep(fleet, tmp)}
         res["rss_mb_end"] = fleet.rss()
     finally:
         fleet.stop()
