@@ -37,8 +37,9 @@ def test_hostile_messages_flood_and_fuzz_leave_lockstep_bit_identical(fleet, tmp
     assert all(r["alive"].values()), r["alive"]
     assert r["fuzz_messages"] >= 10_000
     reasons = r["rejected_by_reason"]
+    # (junk over a key's size limit stops at the router now: formation/router_limits.py, tested below)
     for why in ("bad liveliness key", "bad lat_cmd_ms", "bad role", "bad seq", "bad perturbation", "busy",
-                "beyond the run", "oversized"):
+                "beyond the run"):
         assert reasons.get(why), (why, reasons)
     assert all(mb is not None and mb < RSS_MAX_MB for mb in r["rss_mb"].values()), r["rss_mb"]
     assert r["complete"] is False and any(d.startswith("rejected") for d in r["degraded"])

@@ -7,6 +7,12 @@
         alive/agent/<superscript two>, a pose of robot 1 with frame 2^62), then junk payloads of
         --flood-kb kB on robot/1/pose for SECONDS. Prints a JSON line of what it sent.
 
+    python tools/reliability.py fuzzcost [--pairs 3] [--out DIR]
+        Its own fleet; PAIRS times the realtime run without, then with the hostile messages and the
+        fuzz. One JSON line per run: frames without a command, poses superseded, the tracker's late
+        frames, CPU seconds of each process during the run, robot 2's pose delivery through the
+        router (delay from the tracker's stamp, largest burst), RSS.
+
     python tools/reliability.py measure [--out DIR]
         Starts its own router, tracker, 4 agents and supervisors on a free loopback port and measures:
         the hostile lockstep run against `formation reference` (bit-identical? rejected counts, RSS of
@@ -26,6 +32,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -373,6 +380,92 @@ def drill_supervisor_killed(tmp):
         fleet.stop()
 
 
+def cpu_s(pid):
+    """User + system CPU seconds of a process so far (None once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class PoseWatch:
+    """Delivery of robot 2's real poses through the router, seen by one more client: per frame the
+    delay from the tracker's stamp to arrival, and the largest burst (poses arriving within 5 ms)."""
+
+    def __init__(self, endpoint, fleet):
+        self.session = node.open_session(connect=[endpoint])
+        self.got = {}
+        self.run = None
+
+        def on_sample(sample):
+            t = time.time()
+            if len(sample.payload) > wire.DATA_MAX or self.run is None:
+                return
+            try:
+                k, _p, _ok, ts = wire.decode_pose(sample.payload.to_bytes(), self.run, 2, 1 << 30)
+            except wire.Reject:
+                return
+            if ts is not None and ts > 1e9:                 # the tracker's stamp (the fuzz's junk has 0.0)
+                self.got.setdefault(k, (ts, t))
+        self.sub = self.session.declare_subscriber(wire.pose_key(fleet, 2), on_sample)
+
+    def figures(self):
+        if not self.got:
+            return None
+        delay = sorted(1000.0 * (t - ts) for ts, t in self.got.values())
+        arrivals = sorted(t for _ts, t in self.got.values())
+        burst = best = 1
+        for a, b in zip(arrivals, arrivals[1:]):
+            burst = burst + 1 if b - a < 0.005 else 1
+            best = max(best, burst)
+        return {"poses": len(delay), "delay_ms_p50": round(delay[len(delay) // 2], 1),
+                "delay_ms_max": round(delay[-1], 1), "largest_burst": best}
+
+    def close(self):
+        node.close_quietly(self.sub)
+        self.session.close()
+
+
+def fuzz_cost(out_dir, pairs=3):
+    """``pairs`` times: the realtime run without, then with the hostile messages, on one fleet. Per run:
+    frames without a command, poses superseded, the tracker's late frames, CPU seconds of each process
+    during the run, and robot 2's pose delivery (:class:`PoseWatch`)."""
+    tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-fuzzcost-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    fleet = Fleet(tmp, 4, f"relf{os.getpid()}", env=LIVE_ENV)
+    rows = []
+    try:
+        for n in range(pairs):
+            for hostile in (False, True):
+                sub = tmp / f"{n}-{'hostile' if hostile else 'clean'}"
+                sub.mkdir()
+                cpu0 = {name: cpu_s(p.pid) for name, p in fleet.procs.items()}
+                watch = PoseWatch(fleet.endpoint, fleet.fleet)
+
+                def follow(w=watch):
+                    found = current_run(w.session, fleet.fleet, wait=30)
+                    w.run = found[0] if found else None
+                th = threading.Thread(target=follow, daemon=True)
+                th.start()
+                r = drill_hostile(fleet, sub, realtime=True, hostile=hostile)
+                th.join(1)
+                delivery = watch.figures()
+                watch.close()
+                cpu1 = {name: cpu_s(p.pid) for name, p in fleet.procs.items()}
+                rows.append({"run": sub.name, "load": round(r["load"][0], 1),
+                             "missing_frames": sum(r["missing_frames"].values()),
+                             "missing_by_robot": r["missing_frames"], "superseded": r["superseded"],
+                             "late_frames": r["tracker"].get("late_frames"), "rejected": r["rejected_messages"],
+                             "cpu_s": {k: round(cpu1[k] - cpu0[k], 2) for k in cpu0
+                                       if cpu0[k] is not None and cpu1.get(k) is not None},
+                             "pose_delivery": delivery, "rss_mb": {k: round(v) for k, v in r["rss_mb"].items()}})
+    finally:
+        fleet.stop()
+    return rows
+
+
 def measure(out_dir):
     tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-rel-"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -406,9 +499,15 @@ def main():
     i.add_argument("--flood-kb", type=int, default=900)
     m = sub.add_parser("measure")
     m.add_argument("--out")
+    f = sub.add_parser("fuzzcost")
+    f.add_argument("--pairs", type=int, default=3)
+    f.add_argument("--out")
     a = p.parse_args()
     if a.cmd == "inject":
         print(json.dumps(inject(a.endpoint, a.fleet, a.seconds, a.flood_kb)))
+    elif a.cmd == "fuzzcost":
+        for row in fuzz_cost(a.out, a.pairs):
+            print(json.dumps(row), flush=True)
     else:
         print(json.dumps(measure(a.out), indent=1, default=str))
 
