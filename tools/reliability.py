@@ -7,12 +7,21 @@
         alive/agent/<superscript two>, a pose of robot 1 with frame 2^62), then junk payloads of
         --flood-kb kB on robot/1/pose for SECONDS. Prints a JSON line of what it sent.
 
+    python tools/reliability.py fuzzcost [--pairs 3] [--out DIR]
+        Its own fleet; PAIRS times the realtime run without, then with the hostile messages and the
+        fuzz. One JSON line per run: frames without a command, poses superseded, the tracker's late
+        frames, CPU seconds of each process during the run, robot 2's pose delivery through the
+        router (delay from the tracker's stamp, largest burst), RSS.
+
     python tools/reliability.py measure [--out DIR]
         Starts its own router, tracker, 4 agents and supervisors on a free loopback port and measures:
         the hostile lockstep run against `formation reference` (bit-identical? rejected counts, RSS of
-        every process), agent 3 killed and restarted in realtime (resume time), the router killed and
-        restarted in lockstep (bit-identical?) and in realtime (truth frames missing, resume time),
-        two supervisors on one fleet. Prints one JSON document.
+        every process), the same realtime run without and then with the hostile messages (frames
+        without a command in each: what the fuzz costs beyond the machine's load), agent 3 killed and
+        restarted in realtime (resume time), the router killed and restarted in lockstep
+        (bit-identical?) and in realtime (truth frames missing, resume time), two supervisors on one
+        fleet, the tracker killed and restarted between the two runs of a sweep. Prints one JSON
+        document.
 """
 from __future__ import annotations
 
@@ -23,6 +32,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -203,24 +213,32 @@ def wait_frames(sup_out_fleet_session, fleet, n_frames, timeout):
     return len(got) >= n_frames
 
 
-def drill_hostile(fleet, tmp, realtime=False):
-    """The single messages, the far-future pose, the flood and tests/chaos.py's fuzz during one run."""
-    name = "hostile-rt" if realtime else "hostile"
+def drill_hostile(fleet, tmp, realtime=False, hostile=True):
+    """The single messages, the far-future pose, the flood and tests/chaos.py's fuzz during one run.
+
+    ``hostile=False``: the same run without any of them (on the same fleet, so under the same machine
+    load), to tell what the fuzz costs from what the load alone costs."""
+    name = ("hostile" if hostile else "clean") + ("-rt" if realtime else "")
     cfg = tmp / f"{name}.toml"
     cfg.write_text(config_text(fleet.fleet, 10.0, realtime=realtime))
     sup = fleet.supervisor(cfg, tmp / name)
-    chaos = subprocess.Popen([sys.executable, str(ROOT / "tests" / "chaos.py"), fleet.endpoint, fleet.fleet, "6", "4"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    inj = subprocess.run([sys.executable, str(Path(__file__)), "inject", fleet.endpoint, fleet.fleet, "4"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)
-    fuzz_out, _ = chaos.communicate(timeout=60)
+    inj, fuzz_out = None, "0"
+    if hostile:
+        chaos = subprocess.Popen([sys.executable, str(ROOT / "tests" / "chaos.py"), fleet.endpoint, fleet.fleet, "6",
+                                  "4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        inj = subprocess.run([sys.executable, str(Path(__file__)), "inject", fleet.endpoint, fleet.fleet, "4"],
+                             capture_output=True, text=True, cwd=ROOT, timeout=60)
+        fuzz_out, _ = chaos.communicate(timeout=60)
     out, err = sup.communicate(timeout=120)
     got = summary(tmp / name)
     ref = reference(tmp / f"{name}.toml", tmp / f"{name}-ref") if not realtime else None
-    return {"sent": json.loads(inj.stdout.strip().splitlines()[-1]) if inj.returncode == 0 else inj.stderr,
-            "fuzz_messages": int(fuzz_out.strip() or 0), "missing_frames": got["missing_frames"],
+    sent = None if inj is None else json.loads(inj.stdout.strip().splitlines()[-1]) if inj.returncode == 0 \
+        else inj.stderr
+    return {"sent": sent, "fuzz_messages": int(fuzz_out.strip() or 0), "missing_frames": got["missing_frames"],
             "supervisor_exit": sup.returncode, "bit_identical": same(got, ref) if ref else None,
             "rejected_messages": got["rejected_messages"], "rejected_by_reason": got["rejected_by_reason"],
+            "rejected_by_process": got["rejected_by_process"], "tracker": got["tracker"],
+            "superseded": got["reliability"]["superseded"], "load": os.getloadavg(),
             "alive": {n: p.poll() is None for n, p in fleet.procs.items()}, "rss_mb": fleet.rss(),
             "complete": got["complete"], "degraded": got["degraded"]}
 
@@ -278,6 +296,46 @@ def drill_router_restart(fleet, tmp, realtime, outage=1.0):
     return res
 
 
+def sweep_text(fleet, duration, realtime=False):
+    """A sweep of two runs (topologies F then A) on the drills' fleet."""
+    return config_text(fleet, duration, realtime) + '[sweep]\ntopologies = ["F", "A"]\n'
+
+
+def drill_tracker_restart_in_sweep(fleet, tmp, gap=1.0, timeout=120):
+    """A sweep of two lockstep runs; the tracker SIGKILLed once the first run's record is written (the
+    supervisor then draws its figures and moves on to the second run) and started again ``gap`` s later.
+
+    Returns both runs' summaries against the reference runner's, the trackers' pids and what the second
+    run's summary says (processes, events, complete)."""
+    cfg = tmp / "sweep-restart.toml"
+    cfg.write_text(sweep_text(fleet.fleet, 2.0))
+    out = tmp / "sweep-restart"
+    sup = fleet.supervisor(cfg, out, wait=60)
+    first, second = out / "runs" / "F", out / "runs" / "A"
+    old_pid = fleet.procs["tracker"].pid
+    t_end = time.monotonic() + timeout
+    while not (first / "record.npz").exists() and time.monotonic() < t_end and sup.poll() is None:
+        time.sleep(0.01)
+    killed_before_second = not (second / "record.npz").exists() and (first / "record.npz").exists()
+    fleet.kill("tracker")
+    time.sleep(gap)
+    new_pid = fleet.spawn("tracker", "tracker", "--connect", fleet.endpoint, "--fleet", fleet.fleet).pid
+    o, e = sup.communicate(timeout=timeout)
+    ref = tmp / "sweep-restart-ref"
+    subprocess.run(_cmd("sweep", "--config", cfg, "--out", ref, "--runner", "reference", "--no-figures",
+                        "--no-run-figures"), check=True, capture_output=True, cwd=ROOT, timeout=120)
+    runs = {}
+    for name in ("F", "A"):
+        got = summary(out / "runs" / name)
+        trackers = [p["pid"] for p in got["processes"] if p["role"] == "tracker"]
+        runs[name] = {"error": got["error"], "complete": got["complete"], "degraded": got["degraded"],
+                      "events": [ev["event"] for ev in got["events"]], "tracker_pid": trackers[0] if trackers else None,
+                      "agent_pids": sorted(p["pid"] for p in got["processes"] if p["role"] == "agent"),
+                      "bit_identical": same(got, summary(ref / "runs" / name))}
+    return {"supervisor_exit": sup.returncode, "stderr": e.strip().splitlines()[-3:], "old_tracker": old_pid,
+            "new_tracker": new_pid, "killed_before_second": killed_before_second, "runs": runs}
+
+
 def drill_two_supervisors(fleet, tmp):
     cfg = tmp / "two.toml"
     cfg.write_text(config_text(fleet.fleet, 6.0))
@@ -322,17 +380,105 @@ def drill_supervisor_killed(tmp):
         fleet.stop()
 
 
+def cpu_s(pid):
+    """User + system CPU seconds of a process so far (None once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class PoseWatch:
+    """Delivery of robot 2's real poses through the router, seen by one more client: per frame the
+    delay from the tracker's stamp to arrival, and the largest burst (poses arriving within 5 ms)."""
+
+    def __init__(self, endpoint, fleet):
+        self.session = node.open_session(connect=[endpoint])
+        self.got = {}
+        self.run = None
+
+        def on_sample(sample):
+            t = time.time()
+            if len(sample.payload) > wire.DATA_MAX or self.run is None:
+                return
+            try:
+                k, _p, _ok, ts = wire.decode_pose(sample.payload.to_bytes(), self.run, 2, 1 << 30)
+            except wire.Reject:
+                return
+            if ts is not None and ts > 1e9:                 # the tracker's stamp (the fuzz's junk has 0.0)
+                self.got.setdefault(k, (ts, t))
+        self.sub = self.session.declare_subscriber(wire.pose_key(fleet, 2), on_sample)
+
+    def figures(self):
+        if not self.got:
+            return None
+        delay = sorted(1000.0 * (t - ts) for ts, t in self.got.values())
+        arrivals = sorted(t for _ts, t in self.got.values())
+        burst = best = 1
+        for a, b in zip(arrivals, arrivals[1:]):
+            burst = burst + 1 if b - a < 0.005 else 1
+            best = max(best, burst)
+        return {"poses": len(delay), "delay_ms_p50": round(delay[len(delay) // 2], 1),
+                "delay_ms_max": round(delay[-1], 1), "largest_burst": best}
+
+    def close(self):
+        node.close_quietly(self.sub)
+        self.session.close()
+
+
+def fuzz_cost(out_dir, pairs=3):
+    """``pairs`` times: the realtime run without, then with the hostile messages, on one fleet. Per run:
+    frames without a command, poses superseded, the tracker's late frames, CPU seconds of each process
+    during the run, and robot 2's pose delivery (:class:`PoseWatch`)."""
+    tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-fuzzcost-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    fleet = Fleet(tmp, 4, f"relf{os.getpid()}", env=LIVE_ENV)
+    rows = []
+    try:
+        for n in range(pairs):
+            for hostile in (False, True):
+                sub = tmp / f"{n}-{'hostile' if hostile else 'clean'}"
+                sub.mkdir()
+                cpu0 = {name: cpu_s(p.pid) for name, p in fleet.procs.items()}
+                watch = PoseWatch(fleet.endpoint, fleet.fleet)
+
+                def follow(w=watch):
+                    found = current_run(w.session, fleet.fleet, wait=30)
+                    w.run = found[0] if found else None
+                th = threading.Thread(target=follow, daemon=True)
+                th.start()
+                r = drill_hostile(fleet, sub, realtime=True, hostile=hostile)
+                th.join(1)
+                delivery = watch.figures()
+                watch.close()
+                cpu1 = {name: cpu_s(p.pid) for name, p in fleet.procs.items()}
+                rows.append({"run": sub.name, "load": round(r["load"][0], 1),
+                             "missing_frames": sum(r["missing_frames"].values()),
+                             "missing_by_robot": r["missing_frames"], "superseded": r["superseded"],
+                             "late_frames": r["tracker"].get("late_frames"), "rejected": r["rejected_messages"],
+                             "cpu_s": {k: round(cpu1[k] - cpu0[k], 2) for k in cpu0
+                                       if cpu0[k] is not None and cpu1.get(k) is not None},
+                             "pose_delivery": delivery, "rss_mb": {k: round(v) for k, v in r["rss_mb"].items()}})
+    finally:
+        fleet.stop()
+    return rows
+
+
 def measure(out_dir):
     tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-rel-"))
     tmp.mkdir(parents=True, exist_ok=True)
     fleet = Fleet(tmp, 4, f"rel{os.getpid()}", env=LIVE_ENV)
     try:
         res = {"hostile": drill_hostile(fleet, tmp),
+               "clean_realtime": drill_hostile(fleet, tmp, realtime=True, hostile=False),
                "hostile_realtime": drill_hostile(fleet, tmp, realtime=True),
                "agent_restart": drill_agent_restart(fleet, tmp),
                "router_restart_lockstep": drill_router_restart(fleet, tmp, realtime=False),
                "router_restart_realtime": drill_router_restart(fleet, tmp, realtime=True),
-               "two_supervisors": drill_two_supervisors(fleet, tmp)}
+               "two_supervisors": drill_two_supervisors(fleet, tmp),
+               "tracker_restart_in_sweep": drill_tracker_restart_in_sweep(fleet, tmp)}
         res["rss_mb_end"] = fleet.rss()
     finally:
         fleet.stop()
@@ -353,9 +499,15 @@ def main():
     i.add_argument("--flood-kb", type=int, default=900)
     m = sub.add_parser("measure")
     m.add_argument("--out")
+    f = sub.add_parser("fuzzcost")
+    f.add_argument("--pairs", type=int, default=3)
+    f.add_argument("--out")
     a = p.parse_args()
     if a.cmd == "inject":
         print(json.dumps(inject(a.endpoint, a.fleet, a.seconds, a.flood_kb)))
+    elif a.cmd == "fuzzcost":
+        for row in fuzz_cost(a.out, a.pairs):
+            print(json.dumps(row), flush=True)
     else:
         print(json.dumps(measure(a.out), indent=1, default=str))
 
