@@ -5,8 +5,11 @@ Inputs:  ``formation/<fleet>/run`` (prepare/start/end/abort), ``robot/<i>/pose``
 Outputs: ``robot/<i>/error`` (errors, and hold markers with the event trigger in lockstep), ``robot/<i>/cmd``, ``stats/agent/<i>``; liveliness
          token ``alive/agent/<i>``.
 
-Reliability: the pose is state (only the newest queued frame waits); a pose or error is
-accepted only for a frame this robot can use (below the run's length; lockstep: the frame
+Threads: poses and neighbour errors are decoded, checked and handled at once on their
+subscribers' callback threads, under the state lock (``node.Inbox.handle``); the main thread
+handles the control plane (``run``) under the same lock.
+
+Reliability: a pose or error is accepted only for a frame this robot can use (below the run's length; lockstep: the frame
 expected, or the one just done, which a re-sent pose asks again, and errors no further ahead
 than that; realtime: no further ahead than the wall clock allows since the first pose). A new
 prepare while a run is in progress is refused (answered with an error, the run unaffected)
@@ -50,9 +53,10 @@ class Agent:
         self.clock = None                    # realtime: (k, time) of the first pose accepted
         self.sent_errors = deque()           # lockstep: recent error payloads, re-sent when asked
         self.sent_cmd = None                 # lockstep: (k, payload) of the last command
+        self.closing = []                    # subscriptions to undeclare once the state lock is free
         self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run", decode=self._decode_run),
-                     self.inbox.subscribe(session, wire.pose_key(fleet, robot_id), "pose", cap=wire.DATA_MAX,
-                                          decode=self._decode_pose, latest=True)]
+                     self.inbox.handle(session, wire.pose_key(fleet, robot_id), self.on_pose, cap=wire.DATA_MAX,
+                                       decode=self._decode_pose)]
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "agent", robot_id))
         self._reset_counters()
 
@@ -70,7 +74,7 @@ class Agent:
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
 
-    # ------------------------------------------------------------ decoders (on Zenoh's threads)
+    # ------------------------------------------------------------ decoders (on the callbacks' threads)
     @staticmethod
     def _decode_run(_key, payload):
         return wire.decode_run(payload)
@@ -80,7 +84,7 @@ class Agent:
         if run is None:
             raise wire.Reject("no run")
         k, p, ok, ts = wire.decode_pose(payload, run, self.id, self.frames)
-        return k, (run, k, p, ok, ts)
+        return run, k, p, ok, ts
 
     def _error_decoder(self, j):
         def decode(_key, payload):
@@ -163,8 +167,9 @@ class Agent:
         self.sent_cmd = None
         self.run = run
         for j in self.brain.nbrs:           # only the robots this one receives from
-            self.err_subs.append(self.inbox.subscribe(self.s, wire.error_key(self.fleet, j + 1), j,
-                                                      cap=wire.DATA_MAX, decode=self._error_decoder(j)))
+            self.err_subs.append(self.inbox.handle(self.s, wire.error_key(self.fleet, j + 1),
+                                                   lambda value, j=j: self.on_error(j, value),
+                                                   cap=wire.DATA_MAX, decode=self._error_decoder(j)))
         self.ack(run, None)
 
     def ack(self, run, error, busy=False):
@@ -175,7 +180,8 @@ class Agent:
             self.stats_pub.put(wire.encode_stats(run, "error", ident, why=error, busy=busy))
 
     def teardown(self):
-        node.close_quietly(*self.err_subs)
+        """Leave the run; its error subscriptions are undeclared by :meth:`close_pending` (outside the lock)."""
+        self.closing += self.err_subs
         self.err_subs = []
         self.brain = None
         self.run = None
@@ -230,7 +236,12 @@ class Agent:
         if self.sent_cmd is not None and self.sent_cmd[0] == k:
             self.cmd_pub.put(self.sent_cmd[1])
 
+    def close_pending(self):
+        closing, self.closing = self.closing, []
+        node.close_quietly(*closing)
+
     def on_pose(self, value):
+        """A decoded pose (on the pose callback's thread, under the state lock)."""
         b = self.brain
         run, k, p, ok, _ts = value
         if b is None or run != self.run:
@@ -265,6 +276,7 @@ class Agent:
         self.emit(outputs)
 
     def on_error(self, j, value):
+        """Neighbour j's decoded error or hold marker (on its callback's thread, under the state lock)."""
         b = self.brain
         run, (k, xi, ts), size = value
         if b is None or run != self.run:
@@ -292,28 +304,31 @@ class Agent:
         self.emit(outputs)
 
     def loop(self):
+        """The control plane (the data plane is handled on the callbacks' threads)."""
         self.inbox.on_signals()
-        self.rejoin()
+        with self.inbox.lock:
+            self.rejoin()
+        self.close_pending()
         get = self.inbox.get
         while True:
             ev = get(1.0)
             if ev is None:
                 continue
             tag, _key, value = ev
-            try:
-                if tag == "pose":
-                    self.on_pose(value)
-                elif type(tag) is int:
-                    self.on_error(tag, value)
-                elif tag == "run":
-                    self.on_run(value)
-                elif tag == "signal":
-                    return 0
-            except Exception as exc:           # never out of a handler: counted, the loop goes on
-                self.reject(f"handler {type(exc).__name__}")
+            if tag == "signal":
+                return 0
+            with self.inbox.lock:
+                try:
+                    if tag == "run":
+                        self.on_run(value)
+                except Exception as exc:       # never out of a handler: counted, the loop goes on
+                    self.reject(f"handler {type(exc).__name__}")
+            self.close_pending()
 
     def close(self):
-        self.teardown()
+        with self.inbox.lock:
+            self.teardown()
+        self.close_pending()
         node.close_quietly(*self.subs, self.err_pub, self.cmd_pub, self.stats_pub, self.token)
 
 

@@ -1,9 +1,15 @@
 """The thin Zenoh shell shared by every process: session, inbox, signals, liveliness.
 
-A process is a loop over events: subscriber callbacks (which run on Zenoh's
-threads) only check a message (size cap, then the wire decoder) and put it on
-the :class:`Inbox`, whose queues are all bounded; the main thread pops events
-and hands them to the role's pure logic. Sessions are always closed explicitly
+A process is a loop over events. Subscriber callbacks run on zenoh-python's
+callback threads (one per subscriber) and check a message (size cap, then the
+wire decoder) before anything else. The control plane is put on the
+:class:`Inbox`, whose queues are all bounded; the main thread pops those events
+and hands them to the role's pure logic. The data plane (poses, errors,
+commands, truth) is handled at once on the callback's thread
+(:meth:`Inbox.handle`), under the role's one state lock :attr:`Inbox.lock`,
+which the main thread holds too while it handles an event: no hand-off to the
+main thread and no extra thread wake-up per message (measured in README,
+"Measured performance"). Sessions are always closed explicitly
 (an unclosed session can hang the interpreter at exit), and no process forks
 after opening one.
 """
@@ -97,6 +103,9 @@ class Inbox:
         self.dropped = {}
         self.superseded = 0
         self._lock = threading.Lock()
+        #: the role's state lock: held by every :meth:`handle` handler and by the main thread while it
+        #: handles an event (never while it undeclares a subscriber: zenoh may wait for its callback)
+        self.lock = threading.Lock()
 
     def count(self, why):
         with self._lock:
@@ -148,6 +157,39 @@ class Inbox:
                     count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
                     return
             push(k, value)
+        return session.declare_subscriber(key, on_sample)
+
+    def handle(self, session, key, handler, cap=wire.MAX_PAYLOAD, decode=None, keyed=False):
+        """Subscriber whose samples are handled at once, on the callback's thread.
+
+        The payload is checked as in :meth:`subscribe` (over ``cap`` bytes: ``"oversized"``;
+        ``decode(key, bytes)`` raising :class:`wire.Reject`: counted by its reason), then
+        ``handler(value)`` runs under :attr:`lock` (``handler(key, value)`` with ``keyed``). Anything a
+        handler raises is counted as ``"handler <Exception>"``, never raised out of the callback.
+        """
+        count = self.count
+        reject = wire.Reject
+        lock = self.lock
+
+        def on_sample(s):
+            p = s.payload
+            if len(p) > cap:
+                count("oversized")
+                return
+            k = str(s.key_expr) if keyed or decode is not None else None
+            try:
+                value = p.to_bytes() if decode is None else decode(k, p.to_bytes())
+            except Exception as r:          # noqa: BLE001 - nothing may raise out of a callback
+                count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
+                return
+            try:
+                with lock:
+                    if keyed:
+                        handler(k, value)
+                    else:
+                        handler(value)
+            except Exception as exc:        # noqa: BLE001 - counted, the run goes on
+                count(f"handler {type(exc).__name__}")
         return session.declare_subscriber(key, on_sample)
 
     def _fifo(self, tag, bound):

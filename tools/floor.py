@@ -63,6 +63,16 @@ def _session(endpoint, mode="client"):
     return zenoh.open(conf)
 
 
+_DIRECT = False
+
+
+def _cb(fn):
+    """The callback as given (zenoh-python runs it on a Python thread of its own per subscriber, the
+    default), or with ``--direct`` on Zenoh's network thread (``indirect=False``)."""
+    import zenoh
+    return zenoh.handlers.Callback(fn, indirect=False) if _DIRECT else fn
+
+
 def _payload(k, size):
     return k.to_bytes(4, "little") + bytes(size - 4)
 
@@ -117,8 +127,8 @@ def role_agent(a):
             got.setdefault(k, set()).add(str(sample.key_expr))
             try_cmd()
 
-    subs = [s.declare_subscriber(f"formation/{FLEET}/robot/{i + 1}/pose", on_pose)]
-    subs += [s.declare_subscriber(f"formation/{FLEET}/robot/{j + 1}/error", on_error) for j in nbrs]
+    subs = [s.declare_subscriber(f"formation/{FLEET}/robot/{i + 1}/pose", _cb(on_pose))]
+    subs += [s.declare_subscriber(f"formation/{FLEET}/robot/{j + 1}/error", _cb(on_error)) for j in nbrs]
     token = s.liveliness().declare_token(f"formation/{FLEET}/alive/agent/{i + 1}")
     _wait_end(s, (*subs, token, err_pub, cmd_pub))
 
@@ -126,8 +136,8 @@ def role_agent(a):
 def role_supervisor(a):
     s = _session(a.endpoint)
     n = [0]
-    subs = [s.declare_subscriber(f"formation/{FLEET}/truth", lambda _s: n.__setitem__(0, n[0] + 1)),
-            s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", lambda _s: None)]
+    subs = [s.declare_subscriber(f"formation/{FLEET}/truth", _cb(lambda _s: n.__setitem__(0, n[0] + 1))),
+            s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(lambda _s: None))]
     token = s.liveliness().declare_token(f"formation/{FLEET}/alive/supervisor/0")
     _wait_end(s, (*subs, token))
 
@@ -177,7 +187,7 @@ def role_tracker(a):
         else:
             publish(k + 1)
 
-    sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", on_cmd)
+    sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd))
     t0 = time.perf_counter()
     publish(0)
     ok = finished.wait(RUN_TIMEOUT)
@@ -199,13 +209,17 @@ def _free_port():
         return sk.getsockname()[1]
 
 
-def measure(robots, frames=600, preset=None, generator="ring") -> dict:
-    """Run the floor once; returns ``{"robots", "frames", "wall_s", "frames_per_s", "error"}``."""
+def measure(robots, frames=600, preset=None, generator="ring", direct=False) -> dict:
+    """Run the floor once; returns ``{"robots", "frames", "wall_s", "frames_per_s", "error"}``.
+
+    ``direct``: every callback on Zenoh's network thread (``indirect=False``) instead of the
+    per-subscriber Python thread zenoh-python uses by default."""
     if preset is None and generator is None:
         generator = "ring"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     base = [sys.executable, os.path.abspath(__file__), "role", "--endpoint", endpoint, "--robots", str(robots),
-            "--frames", str(frames)] + (["--preset", preset] if preset else ["--generator", generator])
+            "--frames", str(frames)] + (["--preset", preset] if preset else ["--generator", generator]) + (
+            ["--direct"] if direct else [])
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     procs = [subprocess.Popen(base + ["--name", "router"], env=env, stdin=subprocess.DEVNULL)]
     t_end = time.monotonic() + START_TIMEOUT
@@ -248,15 +262,20 @@ def main(argv=None):
         g.add_argument("--preset", default=None, help="topology preset A..F (4 robots)")
         g.add_argument("--generator", default=None, help="topology generator (default ring)")
     r.add_argument("--endpoint", required=True)
+    for p in (ap, r):
+        p.add_argument("--direct", action="store_true",
+                       help="callbacks on Zenoh's network thread (indirect=False), not zenoh-python's own thread")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     if a.cmd == "role":
+        global _DIRECT
+        _DIRECT = a.direct
         if a.preset is None and a.generator is None:
             a.generator = "ring"
         {"router": role_router, "tracker": role_tracker, "agent": role_agent,
          "supervisor": role_supervisor}[a.name](a)
         return 0
-    res = measure(a.robots, a.frames, a.preset, a.generator)
+    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct)
     if a.json:
         print(json.dumps(res))
     elif res.get("error"):

@@ -11,7 +11,12 @@ never waiting; each command acts from its arrival, and the truth of frame k goes
 out at frame k+1 with the commands of frame k taken by then. So the supervisor
 records what the bodies lived, not what a command message claimed.
 
-Reliability: commands are state (only the newest queued frame per robot waits).
+Threads: commands are decoded, checked and taken on their subscriber's callback thread, under
+the state lock (``node.Inbox.handle``); in lockstep the command that completes a frame also
+publishes its truth, steps the bodies and publishes the next poses there, so a frame costs no
+hand-off to the main thread, which watches the clock and the control plane.
+
+Reliability: a command is taken once per robot and frame (repeats and stale ones are counted).
 Lockstep: when no command has come for :data:`RESEND_AFTER` s, the frame's poses
 are published again (at-least-once; agents answer a repeated pose with their
 message again and everyone drops repeats by run id and frame), so a router outage
@@ -48,6 +53,37 @@ class Stop(Exception):
     """The run ends early: abort from the supervisor or a signal."""
 
 
+class _Lockstep:
+    """The frame in progress of a lockstep run (read and written under the state lock)."""
+
+    def __init__(self, m):
+        self.m = m
+        self.k = 0
+        self.frame = None                   # (q, z, ok) of frame k
+        self.poses = []                     # its pose payloads (re-sent when nothing comes)
+        self.cmd = np.zeros((m, 2))         # (v, omega) of frame k, as they come
+        self.v, self.omega = self.cmd[:, 0], self.cmd[:, 1]
+        self.have = np.zeros(m, bool)
+        self.n = 0
+        self.lat = []
+        self.t_pub = self.t_resend = self.t_end = 0.0
+        self.finished = False
+
+
+class _Realtime:
+    """The state of a realtime run shared with the command callback (under the state lock)."""
+
+    def __init__(self, m):
+        self.got = np.zeros(m, bool)
+        self.cmd = np.zeros((m, 2))         # the commands taken for frame last_k, for its truth
+        self.applied_k = np.full(m, -1)
+        self.t_pub = {}
+        self.lat = []
+        self.last_k = -1
+        self.frame = None                   # (q, z, ok) of frame last_k
+        self.t0 = 0.0
+
+
 class Tracker:
     def __init__(self, session, fleet):
         self.s = session
@@ -71,8 +107,8 @@ class Tracker:
                                           decode=lambda _k, b: wire.decode_run(b)),
                      self.inbox.subscribe(session, wire.perturb_key(fleet), "perturb",
                                           decode=lambda _k, b: wire.decode_perturb(b)),
-                     self.inbox.subscribe(session, f"{wire.root(fleet)}/robot/*/cmd", "cmd", cap=wire.DATA_MAX,
-                                          decode=self._decode_cmd, latest=True)]
+                     self.inbox.handle(session, f"{wire.root(fleet)}/robot/*/cmd", self.on_cmd, cap=wire.DATA_MAX,
+                                       decode=self._decode_cmd)]
         self.history_q = session.declare_queryable(wire.truth_history_key(fleet), self._serve_history)
         self.supervisors = set()            # supervisor tokens alive
         self.run_supervisor = None          # the one that prepared the current run (None: unknown)
@@ -80,6 +116,8 @@ class Tracker:
         self.subs.append(self.inbox.watch_liveliness(session, wire.alive_key(fleet, "supervisor", "*"), "sup"))
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "tracker", 0))
         self.rejected = {}
+        self.cmd_handler = None             # the running mode's command handler (under the state lock)
+        self.ls = self.rt = None            # the lockstep / realtime run's state shared with it
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -89,12 +127,20 @@ class Tracker:
                                              **fields))
 
     def _decode_cmd(self, key, payload):
-        """On Zenoh's thread: ``(k, (run, robot0, k, v, omega))`` of a command of the current run."""
+        """On the callback's thread: ``(run, robot0, k, v, omega, payload)`` of a command of the current run."""
         run, sc = self.run, self.sc
         if run is None or sc is None:
             raise wire.Reject("no run")
         i, k, v, w, _p, _x, _ts = wire.decode_cmd_on(key, payload, run, sc.m, sc.frames)
-        return k, (run, i, k, v, w, payload)
+        return run, i, k, v, w, payload
+
+    def on_cmd(self, value):
+        """A decoded command, on the callback's thread under the state lock: to the running mode."""
+        handler = self.cmd_handler
+        if handler is None:
+            self.reject("no run")
+        else:
+            handler(value)
 
     def _serve_history(self, query):
         """On Zenoh's thread: reply with the kept truth messages of the frames asked for."""
@@ -260,66 +306,102 @@ class Tracker:
             self.reject(f"handler {type(exc).__name__}")
 
     def run_lockstep(self):
-        sc, lab = self.sc, self.lab
+        """Lockstep frames. The commands are taken on the callback's thread (:meth:`_lockstep_cmd`), and
+        the command that completes frame k publishes its truth, steps the bodies and publishes the
+        poses of k + 1 right there; this thread only watches the clock (re-send, timeout, the
+        supervisor) and the control plane."""
+        sc = self.sc
         m = sc.m
-        lat = []
-        cmd = np.zeros((m, 2))
-        v, omega = cmd[:, 0], cmd[:, 1]
-        have = np.zeros(m, bool)
+        st = self.ls = _Lockstep(m)
         get = self.inbox.get
+        lock = self.inbox.lock
         t_start = time.perf_counter()
-        for k in range(sc.frames):
+        with lock:
             if self.sup_gone_at is not None:
                 self.check_supervisor()
-            q, z, ok = lab.frame(k)
-            poses = self.publish_poses(k, z, ok)
-            t_pub = time.perf_counter()
-            have[:] = False
-            n = 0
-            deadline = t_pub + LOCKSTEP_TIMEOUT
-            t_resend = t_pub + RESEND_AFTER
-            while n < m:
-                now = time.perf_counter()
-                ev = get(min(deadline, t_resend) - now)
-                if ev is None:
+            self._lockstep_frame(0)
+            self.cmd_handler = self._lockstep_cmd
+        try:
+            while True:
+                with lock:
+                    if st.finished:
+                        break
+                    k, t_wake = st.k, min(st.t_pub + LOCKSTEP_TIMEOUT, st.t_resend)
+                ev = get(max(t_wake - time.perf_counter(), 0.0))
+                if ev is not None:
+                    if ev[0] != "frames":
+                        with lock:
+                            self.handle(ev)
+                    continue
+                with lock:
                     if self.sup_gone_at is not None:
                         self.check_supervisor()
-                    now = time.perf_counter()
-                    if now < deadline:
-                        if now >= t_resend:          # nothing for a while: lost on the way? say it again
-                            self.republish(poses)
-                            t_resend = now + RESEND_AFTER
+                    if st.finished or st.k != k:
                         continue
-                    self.publish_truth(k, q, z, ok, cmd, np.zeros(m, bool))    # recorded; nothing applied
-                    missing = [i + 1 for i in range(m) if not have[i]]
-                    waiting = self.ask_who_waits(k, missing)
-                    return {"error": stall_message(k, LOCKSTEP_TIMEOUT, missing, waiting), "frames_done": k,
-                            "missing_robots": missing, "waiting_robots": {str(i): on for i, on in waiting.items()},
-                            "lat_cmd_ms": lat}
-                if ev[0] != "cmd":
-                    self.handle(ev)
-                    continue
-                c = self.decode_cmd(ev[2])
-                if c is None:
-                    continue
-                i, kc, v_i, omega_i = c
-                if have[i] and kc == k or kc == k - 1:
-                    self.duplicates += 1             # a repeat (answer to a re-sent pose)
-                    continue
-                if kc != k:
-                    self.reject("stale")
-                    continue
-                t_resend = time.perf_counter() + RESEND_AFTER
-                self.keep_cmd(ev[2])
-                have[i] = True
-                v[i], omega[i] = v_i, omega_i
-                n += 1
-                if len(lat) < SAMPLES_MAX:
-                    lat.append(1000.0 * (time.perf_counter() - t_pub))
-            self.publish_truth(k, q, z, ok, cmd, have)
-            lab.step(v, omega)
-        wall = time.perf_counter() - t_start
-        return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "loop_wall_s": wall}
+                    now = time.perf_counter()
+                    if now < st.t_pub + LOCKSTEP_TIMEOUT:
+                        if now >= st.t_resend:       # nothing for a while: lost on the way? say it again
+                            self.republish(st.poses)
+                            st.t_resend = now + RESEND_AFTER
+                        continue
+                    self.cmd_handler = None
+                    self.publish_truth(k, *st.frame, st.cmd, np.zeros(m, bool))    # recorded; nothing applied
+                    missing = [i + 1 for i in range(m) if not st.have[i]]
+                break
+        finally:
+            with lock:
+                self.cmd_handler = None
+        if not st.finished:
+            waiting = self.ask_who_waits(k, missing)
+            return {"error": stall_message(k, LOCKSTEP_TIMEOUT, missing, waiting), "frames_done": k,
+                    "missing_robots": missing, "waiting_robots": {str(i): on for i, on in waiting.items()},
+                    "lat_cmd_ms": st.lat}
+        return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": st.lat, "loop_wall_s": st.t_end - t_start}
+
+    def _lockstep_frame(self, k):
+        """Measure and publish the poses of lockstep frame k (under the state lock)."""
+        st = self.ls
+        st.k = k
+        st.frame = self.lab.frame(k)
+        st.poses = self.publish_poses(k, st.frame[1], st.frame[2])
+        st.t_pub = time.perf_counter()
+        st.t_resend = st.t_pub + RESEND_AFTER
+        st.have[:] = False
+        st.n = 0
+
+    def _lockstep_cmd(self, value):
+        """A command in lockstep (on the callback's thread, under the state lock); the m-th of frame k
+        publishes the truth of k, steps the bodies and starts frame k + 1."""
+        st = self.ls
+        c = self.decode_cmd(value)
+        if c is None:
+            return
+        i, kc, v_i, omega_i = c
+        k = st.k
+        if st.have[i] and kc == k or kc == k - 1:
+            self.duplicates += 1             # a repeat (answer to a re-sent pose)
+            return
+        if kc != k:
+            self.reject("stale")
+            return
+        now = time.perf_counter()
+        st.t_resend = now + RESEND_AFTER
+        self.keep_cmd(value)
+        st.have[i] = True
+        st.v[i], st.omega[i] = v_i, omega_i
+        st.n += 1
+        if len(st.lat) < SAMPLES_MAX:
+            st.lat.append(1000.0 * (now - st.t_pub))
+        if st.n < st.m:
+            return
+        self.publish_truth(k, *st.frame, st.cmd, st.have)
+        self.lab.step(st.v, st.omega)
+        if k + 1 < self.sc.frames:
+            self._lockstep_frame(k + 1)
+        else:
+            st.finished, st.t_end = True, time.perf_counter()
+            self.cmd_handler = None
+            self.inbox.q.put(("frames", None, None))     # wake the main thread
 
     def ask_who_waits(self, k, missing):
         """After a lockstep timeout: ``{robot: [robots whose error it waits for]}`` from the missing
@@ -343,74 +425,77 @@ class Tracker:
         return waiting
 
     def run_realtime(self):
-        sc, lab = self.sc, self.lab
+        """Realtime frames on the wall clock. Commands are applied on the callback's thread as they
+        arrive (:meth:`_realtime_cmd`); this thread publishes each frame at its time."""
+        sc = self.sc
         dt, m = sc.dt, sc.m
-        lat = []
-        t_pub = {}
+        rt = self.rt = _Realtime(m)
         late = 0
         missing_cmds = 0
-        got = np.zeros(m, bool)
-        cmd = np.zeros((m, 2))              # the commands taken for frame last_k, for its truth
-        applied_k = np.full(m, -1)
         get = self.inbox.get
-        t0 = time.perf_counter() + START_LEAD
-        last_k = -1
-        frame = None                        # (q, z, ok) of frame last_k
-
-        def on_cmd(ev, now):
-            c = self.decode_cmd(ev[2])
-            if c is None:
-                return
-            i, kc, v_i, omega_i = c
-            if kc > last_k or kc <= applied_k[i]:
-                self.reject("stale")
-                return
-            applied_k[i] = kc
-            lab.command(i, v_i, omega_i, now - t0)
-            self.keep_cmd(ev[2])
-            if kc == last_k:
-                got[i] = True
-                cmd[i] = v_i, omega_i
-            sent = t_pub.get(kc)
-            if sent is not None and len(lat) < SAMPLES_MAX:
-                lat.append(1000.0 * (now - sent))
-
-        for k in range(sc.frames + 1):       # the extra turn collects the last frame's commands
-            deadline = t0 + k * dt
-            while True:
-                now = time.perf_counter()
-                if now >= deadline:
-                    break
-                ev = get(deadline - now)
-                if ev is None:
-                    continue
-                if ev[0] == "cmd":
-                    on_cmd(ev, time.perf_counter())
-                else:
-                    self.handle(ev)
-            if last_k >= 0:
-                self.publish_truth(last_k, *frame, cmd, got)
-            if k == sc.frames:
-                break
-            if self.sup_gone_at is not None:
-                self.check_supervisor()
-            if time.perf_counter() - deadline > dt:
-                late += 1
-            if last_k >= 0:
-                missing_cmds += int(m - got.sum())
-            got[:] = False
-            cmd[:] = 0.0
-            lab.advance(k * dt)
-            frame = lab.frame(k)
-            t_pub[k] = time.perf_counter()
-            t_pub.pop(k - 30, None)
-            last_k = k
-            self.publish_poses(k, frame[1], frame[2])
-        missing_cmds += int(m - got.sum())
-        return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": lat, "late_frames": late,
-                "missing_cmds": missing_cmds, "watchdog_stops": lab.watchdog_stops,
-                "watchdog_events": lab.watchdog_events,
+        lock = self.inbox.lock
+        rt.t0 = t0 = time.perf_counter() + START_LEAD
+        with lock:
+            self.cmd_handler = self._realtime_cmd
+        try:
+            for k in range(sc.frames + 1):       # the extra turn collects the last frame's commands
+                deadline = t0 + k * dt
+                while True:
+                    now = time.perf_counter()
+                    if now >= deadline:
+                        break
+                    ev = get(deadline - now)
+                    if ev is not None:
+                        with lock:
+                            self.handle(ev)
+                with lock:
+                    if rt.last_k >= 0:
+                        self.publish_truth(rt.last_k, *rt.frame, rt.cmd, rt.got)
+                    if k == sc.frames:
+                        missing_cmds += int(m - rt.got.sum())
+                        break
+                    if self.sup_gone_at is not None:
+                        self.check_supervisor()
+                    if time.perf_counter() - deadline > dt:
+                        late += 1
+                    if rt.last_k >= 0:
+                        missing_cmds += int(m - rt.got.sum())
+                    rt.got[:] = False
+                    rt.cmd[:] = 0.0
+                    self.lab.advance(k * dt)
+                    rt.frame = self.lab.frame(k)
+                    rt.t_pub[k] = time.perf_counter()
+                    rt.t_pub.pop(k - 30, None)
+                    rt.last_k = k
+                    self.publish_poses(k, rt.frame[1], rt.frame[2])
+        finally:
+            with lock:
+                self.cmd_handler = None
+        return {"error": None, "frames_done": sc.frames, "lat_cmd_ms": rt.lat, "late_frames": late,
+                "missing_cmds": missing_cmds, "watchdog_stops": self.lab.watchdog_stops,
+                "watchdog_events": self.lab.watchdog_events,
                 "loop_wall_s": time.perf_counter() - t0}
+
+    def _realtime_cmd(self, value):
+        """A command in realtime (on the callback's thread, under the state lock): it acts from now."""
+        rt = self.rt
+        c = self.decode_cmd(value)
+        if c is None:
+            return
+        i, kc, v_i, omega_i = c
+        if kc > rt.last_k or kc <= rt.applied_k[i]:
+            self.reject("stale")
+            return
+        now = time.perf_counter()
+        rt.applied_k[i] = kc
+        self.lab.command(i, v_i, omega_i, now - rt.t0)
+        self.keep_cmd(value)
+        if kc == rt.last_k:
+            rt.got[i] = True
+            rt.cmd[i] = v_i, omega_i
+        sent = rt.t_pub.get(kc)
+        if sent is not None and len(rt.lat) < SAMPLES_MAX:
+            rt.lat.append(1000.0 * (now - sent))
 
     def run_frames(self):
         sup = self.run_supervisor
@@ -424,14 +509,15 @@ class Tracker:
             result = {"error": str(stop), "frames_done": None, "lat_cmd_ms": []}
             if str(stop).startswith("the supervisor is gone"):     # free the agents too
                 self.run_pub.put(wire.encode_abort(self.run, str(stop)))
-        result["perturbations_applied"] = self.lab.applied
-        for why, n in self.inbox.take_dropped().items():
-            self.rejected[why] = self.rejected.get(why, 0) + n
-        result["rejected"] = self.rejected
-        result.update(resent_frames=self.resent_frames, duplicates=self.duplicates,
-                      superseded=self.inbox.superseded)
+        with self.inbox.lock:
+            result["perturbations_applied"] = self.lab.applied
+            for why, n in self.inbox.take_dropped().items():
+                self.rejected[why] = self.rejected.get(why, 0) + n
+            result["rejected"] = dict(self.rejected)
+            result.update(resent_frames=self.resent_frames, duplicates=self.duplicates,
+                          superseded=self.inbox.superseded)
+            self.lab = None
         self.send("done", **result)
-        self.lab = None
 
     def loop(self):
         self.inbox.on_signals()
@@ -442,17 +528,17 @@ class Tracker:
             tag = ev[0]
             if tag == "signal":
                 break
-            if tag == "cmd":
-                self.reject("no run")
+            if tag == "frames":                 # a lockstep run's wake-up that came after its end
                 continue
-            if tag == "sup":
-                self.on_supervisor(ev[1], ev[2])
-                continue
-            try:
-                start = self.control(tag, ev[2], running=False)
-            except Exception as exc:            # never out of a handler: counted, the loop goes on
-                self.reject(f"handler {type(exc).__name__}")
-                continue
+            with self.inbox.lock:
+                if tag == "sup":
+                    self.on_supervisor(ev[1], ev[2])
+                    continue
+                try:
+                    start = self.control(tag, ev[2], running=False)
+                except Exception as exc:        # never out of a handler: counted, the loop goes on
+                    self.reject(f"handler {type(exc).__name__}")
+                    continue
             if start is not None:
                 self.run_frames()
         return 0
