@@ -13,7 +13,8 @@ next run.
 Reliability: one supervisor per fleet (it holds the liveliness token
 ``alive/supervisor/<start>``; a second one exits naming the run in progress, and
 the token goes with the process, so a killed supervisor leaves no lock behind).
-Every message is validated on Zenoh's thread before it is queued (bounded). A
+Every message is validated on its callback's thread before it is queued (bounded); truth and
+commands are recorded right there, under the state lock (``node.Inbox.handle``). A
 participant lost during a lockstep run fails it only when it has not come back
 within :data:`LOST_GRACE` s (a router restart); lost and rejoined participants are
 listed in ``events``. Truth frames the record misses at the end (realtime outage)
@@ -80,11 +81,13 @@ class Supervisor:
         self.duplicates = 0
         self.subs = [self.inbox.subscribe(session, f"{root}/stats/**", "stats", cap=wire.STATS_MAX,
                                           decode=lambda k, b: wire.decode_stats(b, k)),
-                     self.inbox.subscribe(session, wire.truth_key(fleet), "truth", decode=self._decode_truth),
-                     self.inbox.subscribe(session, f"{root}/robot/*/cmd", "cmd", cap=wire.DATA_MAX,
-                                          decode=self._decode_cmd),
+                     self.inbox.handle(session, wire.truth_key(fleet), self._recorded("truth"),
+                                       decode=self._decode_truth),
+                     self.inbox.handle(session, f"{root}/robot/*/cmd", self._recorded("cmd"), cap=wire.DATA_MAX,
+                                       decode=self._decode_cmd),
                      self.inbox.watch_liveliness(session, f"{root}/alive/**", "alive")]
         self.queryable = session.declare_queryable(wire.config_key(fleet), self._serve_config)
+        self.recording = False               # truth and commands go into the record (under the state lock)
         self.t_run = None
         self.mcap = False                    # --mcap: run.mcap next to each record
         self.live = None                     # --foxglove: a formation.live.LiveView
@@ -138,7 +141,7 @@ class Supervisor:
         except Exception:
             self.inbox.count("config reply failed")
 
-    # ------------------------------------------------------------ decoders (on Zenoh's threads)
+    # ------------------------------------------------------------ decoders (on the callbacks' threads)
     def _decode_truth(self, _key, payload):
         run, rec = self.run, self.recorder
         if run is None or rec is None:
@@ -150,6 +153,13 @@ class Supervisor:
         if run is None or rec is None:
             raise wire.Reject("no run")
         return wire.decode_cmd_on(key, payload, run, rec.sc.m, rec.sc.frames)
+
+    def _recorded(self, tag):
+        """The handler of the truth or the commands, on the callback's thread under the state lock."""
+        def handler(value):
+            if self.recording:
+                self._handle(tag, None, value)
+        return handler
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -163,12 +173,11 @@ class Supervisor:
         tag, key, value = ev
         if tag == "signal":
             raise KeyboardInterrupt
-        try:
-            self._handle(tag, key, value)
-        except KeyboardInterrupt:
-            raise
-        except Exception as exc:               # never out of a handler: counted, the run goes on
-            self.reject(f"handler {type(exc).__name__}")
+        with self.inbox.lock:
+            try:
+                self._handle(tag, key, value)
+            except Exception as exc:           # never out of a handler: counted, the run goes on
+                self.reject(f"handler {type(exc).__name__}")
         return tag
 
     def _event(self, text, **extra):
@@ -325,9 +334,11 @@ class Supervisor:
         self.replies, self.rejected, self.events = {}, {}, []
         self.lost_since, self.rejoining, self.recovered_truth, self.duplicates = {}, set(), 0, 0
         self.recovered_cmds = 0
-        self.recorder = Recorder(sc)
-        self.inbox.take_dropped()
-        self.run, self.current = run, (run, cfg)
+        with self.inbox.lock:
+            self.recorder = Recorder(sc)
+            self.inbox.take_dropped()
+            self.run, self.current = run, (run, cfg)
+            self.recording = True
         if self.live is not None:
             self.live.begin(sc, run)
         t_wall = time.perf_counter()
@@ -349,6 +360,8 @@ class Supervisor:
             interrupted = True
             error = "interrupted: the supervisor was stopped by a signal"
             self.run_pub.put(wire.encode_abort(run, error))
+        with self.inbox.lock:                # the record is complete: from here on only this thread writes it
+            self.recording = False
         wall = time.perf_counter() - self.t_run if self.t_run else None
         if not interrupted:
             try:
@@ -387,7 +400,8 @@ class Supervisor:
                 self.live.end(summary)
             except Exception as exc:
                 self.events.append({"wall_s": None, "event": f"live view end failed: {exc!r}"})
-        self.run, self.current, self.recorder, self.t_run = None, None, None, None
+        with self.inbox.lock:
+            self.run, self.current, self.recorder, self.t_run = None, None, None, None
         if interrupted:
             raise KeyboardInterrupt
         return summary
