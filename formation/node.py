@@ -79,6 +79,9 @@ FIFO_BOUND = 4096
 #: frames a "latest" subscription keeps queued per key: a receiver stalled for up to this many
 #: frames (a loaded machine) still handles every one in order; anything older is superseded
 LATEST_DEPTH = 8
+#: data-plane handlers run on Zenoh's network thread itself (zenoh-python ``indirect=False``) instead of
+#: the Python thread zenoh-python keeps per subscriber
+DIRECT = os.environ.get("FORMATION_DIRECT_CALLBACKS", "0") == "1"
 
 
 class Inbox:
@@ -190,6 +193,8 @@ class Inbox:
                         handler(value)
             except Exception as exc:        # noqa: BLE001 - counted, the run goes on
                 count(f"handler {type(exc).__name__}")
+        if DIRECT:
+            return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
         return session.declare_subscriber(key, on_sample)
 
     def _fifo(self, tag, bound):

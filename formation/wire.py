@@ -119,12 +119,17 @@ def encode_cmd(run, k, i, v, omega, pose, xi, ts):
                          "x": [float(xi[0]), float(xi[1]), float(xi[2]), float(xi[3])], "ts": ts})
 
 
+def _bool_list(a):
+    """Python bools of a sequence (a numpy bool array in one call)."""
+    return a.tolist() if getattr(a, "dtype", None) == bool else [bool(b) for b in a]
+
+
 def encode_truth(run, k, q, z, ok, ts, cmd, applied):
     """``q``/``z`` are ``(m, 3)`` arrays (true / measured), ``ok`` ``(m,)`` bools; ``cmd`` ``(m, 2)``
     the (v, omega) the tracker applied for frame k where ``applied`` ``(m,)`` (0 elsewhere)."""
     return _packer.pack({"r": run, "k": k, "q": q.ravel().tolist(), "z": z.ravel().tolist(),
-                         "ok": [bool(b) for b in ok], "c": cmd.ravel().tolist(),
-                         "ca": [bool(b) for b in applied], "ts": ts})
+                         "ok": _bool_list(ok), "c": cmd.ravel().tolist(),
+                         "ca": _bool_list(applied), "ts": ts})
 
 
 def error_size(run, k) -> int:
@@ -167,10 +172,21 @@ def _float(obj, key):
     raise Reject(f"bad {key}")
 
 
+_NUMBER = {float, int}
+_BOOL = {bool}
+
+
 def _floats(obj, key, n):
     v = obj.get(key)
     if type(v) is not list or len(v) != n:
         raise Reject(f"bad {key}")
+    # fast path, in C: only numbers, and a finite exact sum (an inf or nan in v makes it inf, nan or
+    # raise); anything else (or finite numbers whose sum overflows) goes through the loop below
+    try:
+        if set(map(type, v)) <= _NUMBER and math.isfinite(math.fsum(v)):
+            return v
+    except (OverflowError, ValueError):
+        pass
     for x in v:
         if not (type(x) is float or type(x) is int) or not math.isfinite(x):
             raise Reject(f"non-finite {key}" if type(x) is float else f"bad {key}")
@@ -242,7 +258,7 @@ def decode_cmd_on(key, payload, run, m, frames=None):
 
 def _bools(obj, key, n):
     v = obj.get(key)
-    if type(v) is not list or len(v) != n or any(type(b) is not bool for b in v):
+    if type(v) is not list or len(v) != n or not set(map(type, v)) <= _BOOL:
         raise Reject(f"bad {key}")
     return v
 

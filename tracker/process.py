@@ -240,7 +240,8 @@ class Tracker:
         ts = time.time()
         run = self.run
         pubs = self.pose_pubs
-        poses = [wire.encode_pose(run, k, i + 1, z[i], ok[i], ts) for i in range(self.sc.m)]
+        zl, okl = z.tolist(), ok.tolist()   # Python floats and bools: the same bytes, no numpy scalars
+        poses = [wire.encode_pose(run, k, i + 1, zl[i], okl[i], ts) for i in range(self.sc.m)]
         for i in range(self.sc.m):
             pubs[i].put(poses[i])
         return poses
