@@ -174,3 +174,45 @@ def test_fifo_subscription_is_bounded_and_a_flood_of_junk_never_queues():
     assert got == ["r0", "r1", "r2"]
     assert inbox.take_dropped() == {"malformed": 1000, "overflow": 2}
     assert inbox.q.qsize() == 0
+
+
+def test_handled_subscription_runs_the_handler_under_the_state_lock_and_counts_what_it_drops():
+    """The data plane's direct handling: checked like a queued message, handled at once under the
+    state lock, nothing queued for the main thread; junk and a failing handler are counted."""
+    inbox, s = node.Inbox(), _Session()
+    seen = []
+
+    def handler(key, value):
+        assert inbox.lock.locked()                        # the main thread is kept out meanwhile
+        if value == 13:
+            raise RuntimeError("boom")
+        seen.append((key, value))
+    inbox.handle(s, "k", handler, cap=wire.DATA_MAX, decode=lambda k, b: _pose_decoder(k, b)[0], keyed=True)
+    pose = lambda k: wire.encode_pose("r1", k, 1, (0.0, 0.0, 0.0), True, 0.0)  # noqa: E731
+    s.cb(_Sample("formation/f/robot/1/pose", pose(12)))
+    s.cb(_Sample("formation/f/robot/1/pose", pose(13)))   # the handler raises: counted, not raised
+    s.cb(_Sample("formation/f/robot/1/pose", pose(2 ** 62)))
+    s.cb(_Sample("formation/f/robot/1/pose", b"junk"))
+    s.cb(_Sample("formation/f/robot/1/pose", b"\x00" * 2000))
+    s.cb(_Sample("formation/f/robot/1/pose", wire.encode_pose("r1", 14, 1, (0.0, float("nan"), 0.0), True, 0.0)))
+    s.cb(_Sample("formation/f/robot/1/pose", pose(15)))
+    assert seen == [("formation/f/robot/1/pose", 12), ("formation/f/robot/1/pose", 15)]
+    assert inbox.take_dropped() == {"handler RuntimeError": 1, "beyond the run": 1, "malformed": 1,
+                                    "oversized": 1, "non-finite p": 1}
+    assert inbox.get(0) is None and not inbox.lock.locked()
+
+
+def test_fast_number_checks_keep_every_rejection_reason():
+    """wire._floats / _bools check in C first; what the fast path cannot accept gets the loop's verdict."""
+    ok = {"x": [1.0, 2, -3.5]}
+    assert wire._floats(ok, "x", 3) == [1.0, 2, -3.5]
+    assert wire._floats({"x": [1e308, 1e308]}, "x", 2) == [1e308, 1e308]     # finite; only the sum overflows
+    for bad, why in (([1.0, float("inf")], "non-finite x"), ([float("nan")], "non-finite x"),
+                     ([float("inf"), float("-inf")], "non-finite x"), ([True, 1.0], "bad x"),
+                     (["1.0", 2.0], "bad x"), ([None], "bad x"), ([1.0], "bad x")):
+        with pytest.raises(wire.Reject, match=why):
+            wire._floats({"x": bad}, "x", 2 if why == "bad x" and bad == [1.0] else len(bad))
+    assert wire._bools({"b": [True, False]}, "b", 2) == [True, False]
+    for bad in ([True, 1], [0, 1], [True]):
+        with pytest.raises(wire.Reject, match="bad b"):
+            wire._bools({"b": bad}, "b", 2)
