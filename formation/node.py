@@ -51,6 +51,10 @@ def config(mode="peer", connect=(), listen=(), keys=None, name=None) -> zenoh.Co
     conf.insert_json5("scouting/gossip/enabled", "false" if mode != "router" else "true")
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    # no shared-memory transport: zenoh 1.x would map a 16 MB pool in every process (all of it resident
+    # once used: 16 of an agent's 70 MB), for payloads over 3 kB, which the frame path never sends
+    # (README, "Measured performance")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if mode == "client":
         conf.insert_json5("connect/timeout_ms", "-1")
         # reconnect fast when the router comes back (the defaults back off to 4 s): try every
