@@ -1,9 +1,15 @@
 """The thin Zenoh shell shared by every process: session, inbox, signals, liveliness.
 
-A process is a loop over events: subscriber callbacks (which run on Zenoh's
-threads) only check a message (size cap, then the wire decoder) and put it on
-the :class:`Inbox`, whose queues are all bounded; the main thread pops events
-and hands them to the role's pure logic. Sessions are always closed explicitly
+A process is a loop over events. Subscriber callbacks run on zenoh-python's
+callback threads (one per subscriber) and check a message (size cap, then the
+wire decoder) before anything else. The control plane is put on the
+:class:`Inbox`, whose queues are all bounded; the main thread pops those events
+and hands them to the role's pure logic. The data plane (poses, errors,
+commands, truth) is handled at once on the callback's thread
+(:meth:`Inbox.handle`), under the role's one state lock :attr:`Inbox.lock`,
+which the main thread holds too while it handles an event: no hand-off to the
+main thread and no extra thread wake-up per message (measured in README,
+"Measured performance"). Sessions are always closed explicitly
 (an unclosed session can hang the interpreter at exit), and no process forks
 after opening one.
 """
@@ -45,6 +51,10 @@ def config(mode="peer", connect=(), listen=(), keys=None, name=None) -> zenoh.Co
     conf.insert_json5("scouting/gossip/enabled", "false" if mode != "router" else "true")
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    # no shared-memory transport: zenoh 1.x would map a 16 MB pool in every process (all of it resident
+    # once used: 16 of an agent's 70 MB), for payloads over 3 kB, which the frame path never sends
+    # (README, "Measured performance")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if mode == "client":
         conf.insert_json5("connect/timeout_ms", "-1")
         # reconnect fast when the router comes back (the defaults back off to 4 s): try every
@@ -79,6 +89,9 @@ FIFO_BOUND = 4096
 #: delivering for 20 s and failed (a stall's whole backlog then goes out as errors and commands at
 #: once), none of 22 with 8 (README "Reliability")
 LATEST_DEPTH = 8
+#: data-plane handlers run on Zenoh's network thread itself (zenoh-python ``indirect=False``) instead of
+#: the Python thread zenoh-python keeps per subscriber
+DIRECT = os.environ.get("FORMATION_DIRECT_CALLBACKS", "0") == "1"
 
 
 class Inbox:
@@ -103,6 +116,9 @@ class Inbox:
         self.dropped = {}
         self.superseded = 0
         self._lock = threading.Lock()
+        #: the role's state lock: held by every :meth:`handle` handler and by the main thread while it
+        #: handles an event (never while it undeclares a subscriber: zenoh may wait for its callback)
+        self.lock = threading.Lock()
 
     def count(self, why):
         with self._lock:
@@ -154,6 +170,41 @@ class Inbox:
                     count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
                     return
             push(k, value)
+        return session.declare_subscriber(key, on_sample)
+
+    def handle(self, session, key, handler, cap=wire.MAX_PAYLOAD, decode=None, keyed=False):
+        """Subscriber whose samples are handled at once, on the callback's thread.
+
+        The payload is checked as in :meth:`subscribe` (over ``cap`` bytes: ``"oversized"``;
+        ``decode(key, bytes)`` raising :class:`wire.Reject`: counted by its reason), then
+        ``handler(value)`` runs under :attr:`lock` (``handler(key, value)`` with ``keyed``). Anything a
+        handler raises is counted as ``"handler <Exception>"``, never raised out of the callback.
+        """
+        count = self.count
+        reject = wire.Reject
+        lock = self.lock
+
+        def on_sample(s):
+            p = s.payload
+            if len(p) > cap:
+                count("oversized")
+                return
+            k = str(s.key_expr) if keyed or decode is not None else None
+            try:
+                value = p.to_bytes() if decode is None else decode(k, p.to_bytes())
+            except Exception as r:          # noqa: BLE001 - nothing may raise out of a callback
+                count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
+                return
+            try:
+                with lock:
+                    if keyed:
+                        handler(k, value)
+                    else:
+                        handler(value)
+            except Exception as exc:        # noqa: BLE001 - counted, the run goes on
+                count(f"handler {type(exc).__name__}")
+        if DIRECT:
+            return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
         return session.declare_subscriber(key, on_sample)
 
     def _fifo(self, tag, bound):
