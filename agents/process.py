@@ -69,7 +69,6 @@ class Agent:
         self.hold_bytes = 0
         self.lat_err = []
         self.inbox.take_dropped()
-        self.inbox.superseded = 0
 
     def reject(self, why):
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -200,7 +199,7 @@ class Agent:
             frames=b.next_k if not b.realtime else b.last_pose_k + 1,
             hold_msgs=self.hold_msgs, hold_bytes=self.hold_bytes,
             hold_links=[[j + 1, b.hold_msgs[j], b.hold_bytes[j]] for j in b.nbrs],
-            lat_err_ms=self.lat_err, duplicates=self.duplicates, superseded=self.inbox.superseded,
+            lat_err_ms=self.lat_err, duplicates=self.duplicates,
             rejoined=self.rejoined, first_frame=self.first_frame))
 
     # ------------------------------------------------------------ data plane

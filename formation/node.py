@@ -83,27 +83,20 @@ _TAKE = object()   # marks a queued event whose value is taken from its subscrip
 
 #: events one subscription may hold queued (a FIFO subscription beyond this drops and counts)
 FIFO_BOUND = 4096
-#: frames a "latest" subscription keeps queued per key: a receiver stalled for up to this many
-#: frames (a loaded machine) still handles every one in order; anything older is superseded.
-#: Deeper was worse under load: with 32, three of 17 fuzzed realtime drills on 2 loaded cores stopped
-#: delivering for 20 s and failed (a stall's whole backlog then goes out as errors and commands at
-#: once), none of 22 with 8 (README "Reliability")
-LATEST_DEPTH = 8
 #: data-plane handlers run on Zenoh's network thread itself (zenoh-python ``indirect=False``) instead of
 #: the Python thread zenoh-python keeps per subscriber
 DIRECT = os.environ.get("FORMATION_DIRECT_CALLBACKS", "0") == "1"
 
 
 class Inbox:
-    """The main loop's events; callbacks only filter and enqueue, with every queue bounded.
+    """The main loop's events and the role's state lock; every queue is bounded.
 
     Each subscription is one of two kinds:
 
-    * FIFO (control plane, errors, the record): at most ``bound`` events queued; beyond that a
-      message is dropped and counted as ``"overflow"``;
-    * latest (poses, commands: state): per key, the newest :data:`LATEST_DEPTH` frames wait, in
-      order; a newer frame supersedes the oldest beyond that (counted in :attr:`superseded`), and
-      one not newer than the newest queued is dropped as ``"stale"``.
+    * queued (:meth:`subscribe`, the control plane): a FIFO of at most ``bound`` events for the main
+      thread; beyond that a message is dropped and counted as ``"overflow"``;
+    * handled (:meth:`handle`, the data plane: poses, errors, commands, truth): the role's handler
+      runs at once on the callback's thread, under :attr:`lock`; nothing is queued by us.
 
     Payloads over the subscription's ``cap`` (bytes) are dropped unread (``"oversized"``). With a
     ``decode(key, bytes)`` the callback validates the message (raising :class:`wire.Reject`, counted
@@ -114,7 +107,6 @@ class Inbox:
     def __init__(self):
         self.q = queue.SimpleQueue()
         self.dropped = {}
-        self.superseded = 0
         self._lock = threading.Lock()
         #: the role's state lock: held by every :meth:`handle` handler and by the main thread while it
         #: handles an event (never while it undeclares a subscriber: zenoh may wait for its callback)
@@ -140,18 +132,15 @@ class Inbox:
             return ev[0], ev[1], ev[3]()
         return ev
 
-    def subscribe(self, session, key, tag, cap=wire.MAX_PAYLOAD, decode=None, latest=False, bound=FIFO_BOUND,
+    def subscribe(self, session, key, tag, cap=wire.MAX_PAYLOAD, decode=None, bound=FIFO_BOUND,
                   attachment=False):
         """Subscriber whose samples arrive as ``(tag, key, value)``.
 
-        ``value`` is the payload bytes, or ``decode(key, bytes)`` when given. ``latest``: decode
-        returns ``(frame, value)`` and only the newest frames per key wait in the queue.
-        ``attachment`` (FIFO only): the bytes are ``(payload, attachment or None)`` instead.
+        ``value`` is the payload bytes, or ``decode(key, bytes)`` when given. ``attachment``: the
+        bytes are ``(payload, attachment or None)`` instead.
         """
         count = self.count
         reject = wire.Reject
-        if latest:
-            return session.declare_subscriber(key, self._latest(tag, cap, decode, LATEST_DEPTH))
         push = self._fifo(tag, bound)
 
         def on_sample(s):
@@ -232,53 +221,6 @@ class Inbox:
             else:
                 put((tag, key, _TAKE, take_one(value)))
         return push
-
-    def _latest(self, tag, cap, decode, depth):
-        put = self.q.put
-        count = self.count
-        reject = wire.Reject
-        slots = {}                 # key -> [(frame, value), ...], oldest first, at most depth
-        lock = threading.Lock()
-        inbox = self
-
-        def on_sample(s):
-            p = s.payload
-            if len(p) > cap:
-                count("oversized")
-                return
-            k = str(s.key_expr)
-            try:
-                frame, value = decode(k, p.to_bytes())
-            except Exception as r:          # noqa: BLE001 - nothing may raise out of a callback
-                count(str(r) if isinstance(r, reject) else f"decode {type(r).__name__}")
-                return
-            with lock:
-                q = slots.get(k)
-                if q is None:
-                    q = slots[k] = []
-                if q and frame <= q[-1][0]:
-                    stale = True
-                else:
-                    stale = False
-                    q.append((frame, value))
-                    fresh = len(q) == 1
-                    if len(q) > depth:
-                        del q[0]
-                        inbox.superseded += 1
-            if stale:
-                count("stale")
-            elif fresh:
-                put((tag, k, _TAKE, lambda: _take(k)))
-
-        def _take(k):
-            with lock:
-                q = slots[k]
-                value = q.pop(0)[1]
-                more = bool(q)
-            if more:                        # the next one waits behind whatever came meanwhile
-                put((tag, k, _TAKE, lambda: _take(k)))
-            return value
-        return on_sample
 
     def watch_liveliness(self, session, key, tag, bound=FIFO_BOUND):
         """Liveliness subscriber (with history): events ``(tag, key, True/False)``, at most ``bound`` queued."""

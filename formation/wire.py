@@ -423,12 +423,12 @@ STATS_SCHEMA = {
     "error": {**_IDENTITY, "why": "text", "busy": "bool"},     # busy: in another run, ask again later
     "stats": {**_IDENTITY, "published_msgs": "int0", "published_bytes": "int0", "links": "links",
               "lost": "int0", "rejected": "counts", "frames": "int0", "lat_err_ms": "floats",
-              "duplicates": "int0", "superseded": "int0", "rejoined": "bool", "first_frame": "int0?",
+              "duplicates": "int0", "rejoined": "bool", "first_frame": "int0?",
               "hold_msgs": "int0", "hold_bytes": "int0", "hold_links": "links"},
     "done": {**_IDENTITY, "error": "text?", "frames_done": "int0?", "lat_cmd_ms": "floats",
              "loop_wall_s": "float?", "late_frames": "int0", "missing_cmds": "int0", "watchdog_stops": "int0",
              "missing_robots": "intlist", "perturbations_applied": "applied", "rejected": "counts",
-             "resent_frames": "int0", "duplicates": "int0", "superseded": "int0",
+             "resent_frames": "int0", "duplicates": "int0", "late_commands": "int0",
              "events": "events", "bridge": "map",                # these two: the ROS 2 bridge's
              "watchdog_events": "watchdog",
              "waiting_robots": "intlists"},                      # lockstep stall: who waited on whom

@@ -572,8 +572,7 @@ class Supervisor:
                          "duplicates_dropped": self.duplicates + int(done.get("duplicates") or 0)
                          + sum(int(s.get("duplicates") or 0) for s in agent_stats.values()),
                          "resent_frames": done.get("resent_frames"),
-                         "superseded": int(done.get("superseded") or 0)
-                         + sum(int(s.get("superseded") or 0) for s in agent_stats.values()),
+                         "late_commands": int(done.get("late_commands") or 0),
                          "rejoined": sorted(i for i, s in agent_stats.items() if s.get("rejoined"))},
         )
         out = health.null_empty(out, self.recorder.have_cmd)

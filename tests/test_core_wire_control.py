@@ -133,34 +133,6 @@ class _Session:
         return None
 
 
-def _pose_decoder(_key, payload):
-    k, p, ok, ts = wire.decode_pose(payload, "r1", 1, 100)
-    return k, k
-
-
-def test_latest_slot_keeps_the_newest_frames_and_never_an_oversized_or_future_one():
-    inbox, s = node.Inbox(), _Session()
-    inbox.subscribe(s, "k", "pose", cap=wire.DATA_MAX, decode=_pose_decoder, latest=True)
-    pose = lambda k: wire.encode_pose("r1", k, 1, (0.0, 0.0, 0.0), True, 0.0)  # noqa: E731
-    depth = node.LATEST_DEPTH
-    frames = list(range(10, 10 + depth + 2))             # two more than the slot keeps
-    for k in frames[:3]:
-        s.cb(_Sample("k", pose(k)))
-    s.cb(_Sample("k", pose(frames[1])))                  # not newer than the newest queued: stale
-    for k in frames[3:]:
-        s.cb(_Sample("k", pose(k)))
-    s.cb(_Sample("k", pose(2 ** 62)))                    # beyond the run: never reaches the slot
-    s.cb(_Sample("k", b"\x00" * 900_000))                 # oversized: dropped unread
-    got = []
-    while (ev := inbox.get(0)) is not None:
-        got.append(ev[2])
-    assert got == frames[2:]                              # the newest `depth`, in order
-    assert inbox.superseded == 2
-    assert inbox.take_dropped() == {"stale": 1, "beyond the run": 1, "oversized": 1}
-    s.cb(_Sample("k", pose(50)))                          # after the slot was emptied, the next one queues again
-    assert inbox.get(0) == ("pose", "k", 50)
-
-
 def test_fifo_subscription_is_bounded_and_a_flood_of_junk_never_queues():
     inbox, s = node.Inbox(), _Session()
     inbox.subscribe(s, "k", "run", decode=lambda _k, b: wire.decode_run(b), bound=3)
@@ -174,6 +146,11 @@ def test_fifo_subscription_is_bounded_and_a_flood_of_junk_never_queues():
     assert got == ["r0", "r1", "r2"]
     assert inbox.take_dropped() == {"malformed": 1000, "overflow": 2}
     assert inbox.q.qsize() == 0
+
+
+def _pose_decoder(_key, payload):
+    k, p, ok, ts = wire.decode_pose(payload, "r1", 1, 100)
+    return k, k
 
 
 def test_handled_subscription_runs_the_handler_under_the_state_lock_and_counts_what_it_drops():

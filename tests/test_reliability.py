@@ -50,18 +50,18 @@ def test_hostile_messages_flood_and_fuzz_leave_lockstep_bit_identical(fleet, tmp
 
 def test_hostile_messages_cost_no_command_in_realtime(fleet, tmp_path):
     """No frame without a command caused by the hostile messages themselves: the hostile run misses no
-    more than the same run without them, on the same fleet just before, except frames shed after a
-    delivery stall (a pose superseded by newer ones while the receiver could not keep up: CPU
-    contention on 2 loaded cores, which the fuzzers add to; counted in ``superseded``). A message that
-    silences a robot (the 2^62 pose did: 457 frames), junk that evicts a real message or a real one
-    rejected would cost frames beyond that."""
+    more than the same run without them, on the same fleet just before, except frames whose command
+    came late after a delivery stall (CPU contention on 2 loaded cores, which the fuzzers add to:
+    the command still reaches the tracker, after its frame, counted in ``late_commands``). A message
+    that silences a robot (the 2^62 pose did: 457 frames), junk that evicts or delays a real message,
+    or a real one rejected, would cost frames whose command never comes."""
     clean = drills.drill_hostile(fleet, tmp_path, realtime=True, hostile=False)
     r = drills.drill_hostile(fleet, tmp_path, realtime=True)
     assert clean["supervisor_exit"] == 0 and r["supervisor_exit"] == 0, (clean, r)
     assert r["fuzz_messages"] >= 10_000 and r["rejected_messages"] >= 10_000
     caused = sum(r["missing_frames"].values()) - sum(clean["missing_frames"].values())
-    assert caused <= r["superseded"], {"fuzzed": r["missing_frames"], "clean": clean["missing_frames"],
-                                       "load": r["load"], "superseded": (r["superseded"], clean["superseded"])}
+    assert caused <= r["late_commands"], {"fuzzed": r["missing_frames"], "clean": clean["missing_frames"],
+                                          "load": r["load"], "late": (r["late_commands"], clean["late_commands"])}
     assert "overflow" not in r["rejected_by_reason"], r["rejected_by_reason"]   # junk never fills a queue
     assert all(r["alive"].values()), r["alive"]
     assert all(mb < RSS_MAX_MB for mb in r["rss_mb"].values()), r["rss_mb"]

@@ -9,8 +9,8 @@
 
     python tools/reliability.py fuzzcost [--pairs 3] [--out DIR]
         Its own fleet; PAIRS times the realtime run without, then with the hostile messages and the
-        fuzz. One JSON line per run: frames without a command, poses superseded, the tracker's late
-        frames, CPU seconds of each process during the run, robot 2's pose delivery through the
+        fuzz. One JSON line per run: frames without a command, commands the tracker got after their
+        frame, the tracker's late frames, CPU seconds of each process during the run, robot 2's pose delivery through the
         router (delay from the tracker's stamp, largest burst), RSS.
 
     python tools/reliability.py measure [--out DIR]
@@ -238,7 +238,7 @@ def drill_hostile(fleet, tmp, realtime=False, hostile=True):
             "supervisor_exit": sup.returncode, "bit_identical": same(got, ref) if ref else None,
             "rejected_messages": got["rejected_messages"], "rejected_by_reason": got["rejected_by_reason"],
             "rejected_by_process": got["rejected_by_process"], "tracker": got["tracker"],
-            "superseded": got["reliability"]["superseded"], "load": os.getloadavg(),
+            "late_commands": got["reliability"]["late_commands"], "load": os.getloadavg(),
             "alive": {n: p.poll() is None for n, p in fleet.procs.items()}, "rss_mb": fleet.rss(),
             "complete": got["complete"], "degraded": got["degraded"]}
 
@@ -430,7 +430,7 @@ class PoseWatch:
 
 def fuzz_cost(out_dir, pairs=3):
     """``pairs`` times: the realtime run without, then with the hostile messages, on one fleet. Per run:
-    frames without a command, poses superseded, the tracker's late frames, CPU seconds of each process
+    frames without a command, commands the tracker got after their frame, its late frames, CPU seconds of each process
     during the run, and robot 2's pose delivery (:class:`PoseWatch`)."""
     tmp = Path(out_dir or tempfile.mkdtemp(prefix="formation-fuzzcost-"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -456,7 +456,7 @@ def fuzz_cost(out_dir, pairs=3):
                 cpu1 = {name: cpu_s(p.pid) for name, p in fleet.procs.items()}
                 rows.append({"run": sub.name, "load": round(r["load"][0], 1),
                              "missing_frames": sum(r["missing_frames"].values()),
-                             "missing_by_robot": r["missing_frames"], "superseded": r["superseded"],
+                             "missing_by_robot": r["missing_frames"], "late_commands": r["late_commands"],
                              "late_frames": r["tracker"].get("late_frames"), "rejected": r["rejected_messages"],
                              "cpu_s": {k: round(cpu1[k] - cpu0[k], 2) for k in cpu0
                                        if cpu0[k] is not None and cpu1.get(k) is not None},

@@ -101,7 +101,7 @@ class Tracker:
         self.cmd_history = {}               # (k, robot0) -> payload of each command applied
         self.history_run = None
         self.history_bytes = 0
-        self.resent_frames = 0
+        self.resent_frames = self.late_commands = 0
         self.duplicates = 0
         self.subs = [self.inbox.subscribe(session, wire.run_key(fleet), "run",
                                           decode=lambda _k, b: wire.decode_run(b)),
@@ -176,8 +176,7 @@ class Tracker:
         if sc.cfg["arena"]["source"] != "sim":
             return                          # real robots (arena.source = "ros2"): the bridge's run, not ours
         self.inbox.take_dropped()
-        self.inbox.superseded = 0
-        self.resent_frames = self.duplicates = 0
+        self.resent_frames = self.duplicates = self.late_commands = 0
         self.history, self.history_run, self.history_bytes = [None] * sc.frames, run, 0
         self.cmd_history = {}
         self.sc, self.rejected, self.perturb_seqs = sc, {}, set()
@@ -488,6 +487,8 @@ class Tracker:
             self.reject("stale")
             return
         now = time.perf_counter()
+        if kc < rt.last_k:           # after its frame (a delivery stall): it acts from now, counted
+            self.late_commands += 1
         rt.applied_k[i] = kc
         self.lab.command(i, v_i, omega_i, now - rt.t0)
         self.keep_cmd(value)
@@ -516,7 +517,7 @@ class Tracker:
                 self.rejected[why] = self.rejected.get(why, 0) + n
             result["rejected"] = dict(self.rejected)
             result.update(resent_frames=self.resent_frames, duplicates=self.duplicates,
-                          superseded=self.inbox.superseded)
+                          late_commands=self.late_commands)
             self.lab = None
         self.send("done", **result)
 
