@@ -88,6 +88,12 @@ FIFO_BOUND = 4096
 DIRECT = os.environ.get("FORMATION_DIRECT_CALLBACKS", "0") == "1"
 
 
+def linked(session) -> bool:
+    """Is ``session`` connected to any router or peer now? (False while its router is restarting.)"""
+    info = session.info
+    return bool(list(info.routers_zid()) or list(info.peers_zid()))
+
+
 class Inbox:
     """The main loop's events and the role's state lock; every queue is bounded.
 

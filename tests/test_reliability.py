@@ -97,6 +97,18 @@ def test_router_restart_in_realtime_loses_no_truth_frame(fleet, tmp_path):
     assert r["resume_s"] is not None and r["resume_s"] < 1.0, (r["resume_s"], r["events"])
 
 
+def test_realtime_run_that_ends_while_the_router_is_away_is_still_recorded(fleet, tmp_path):
+    """A 4 s realtime run, its router killed 2 s in and back 3 s later (after the run's end): the tracker's
+    "done" went out to no one, and is said again when the supervisor's token comes back; the outage
+    (longer than the tracker's 6 s supervisor grace under load) does not count as a killed supervisor
+    while the tracker itself has no router. Before, the supervisor failed: "no progress for 20 s"."""
+    r = drills.drill_router_restart(fleet, tmp_path, realtime=True, outage=3.0, duration=4.0)
+    assert r["error"] is None and r["supervisor_exit"] == 0, r
+    assert r["truth_frames_missing"] == 0, r["summary"]["degraded"]
+    assert r["reliability"]["recovered_truth_frames"] > 0
+    assert r["summary"]["complete"] is False and r["summary"]["missing_frames"], r["summary"]
+
+
 def test_second_supervisor_is_refused_and_the_first_unaffected(fleet, tmp_path):
     r = drills.drill_two_supervisors(fleet, tmp_path)
     assert r["second_exit"] == 1

@@ -265,10 +265,16 @@ def drill_agent_restart(fleet, tmp):
             "missing_frames": s["missing_frames"], "error": s["error"], "summary": s}
 
 
-def drill_router_restart(fleet, tmp, realtime, outage=1.0):
-    name = "router-rt" if realtime else "router-ls"
+def drill_router_restart(fleet, tmp, realtime, outage=1.0, duration=None):
+    """The router killed 2 s into a run (60 frames) and started again ``outage`` s later.
+
+    ``duration``: the run's length (default 8 s realtime, 20 s lockstep); a realtime run shorter than
+    2 s + ``outage`` ends while no router is there."""
+    name = ("router-rt" if realtime else "router-ls") + ("" if duration is None else f"-{duration:g}s")
     cfg = tmp / f"{name}.toml"
-    cfg.write_text(config_text(fleet.fleet, 8.0 if realtime else 20.0, realtime=realtime))
+    if duration is None:
+        duration = 8.0 if realtime else 20.0
+    cfg.write_text(config_text(fleet.fleet, duration, realtime=realtime))
     sup = fleet.supervisor(cfg, tmp / name)
     session = node.open_session(connect=[fleet.endpoint])
     try:

@@ -113,6 +113,7 @@ class Tracker:
         self.supervisors = set()            # supervisor tokens alive
         self.run_supervisor = None          # the one that prepared the current run (None: unknown)
         self.sup_gone_at = None             # when its token went
+        self.done_msg = None                # the last run's "done" (said again if its supervisor comes back)
         self.subs.append(self.inbox.watch_liveliness(session, wire.alive_key(fleet, "supervisor", "*"), "sup"))
         self.token = session.liveliness().declare_token(wire.alive_key(fleet, "tracker", 0))
         self.rejected = {}
@@ -176,6 +177,7 @@ class Tracker:
         if sc.cfg["arena"]["source"] != "sim":
             return                          # real robots (arena.source = "ros2"): the bridge's run, not ours
         self.inbox.take_dropped()
+        self.done_msg = None
         self.resent_frames = self.duplicates = self.late_commands = 0
         self.history, self.history_run, self.history_bytes = [None] * sc.frames, run, 0
         self.cmd_history = {}
@@ -278,14 +280,26 @@ class Tracker:
             self.supervisors.add(name)
             if name == self.run_supervisor:
                 self.sup_gone_at = None
+                if self.done_msg is not None:
+                    # back after an outage: the run's end may have gone out while no router was there
+                    self.stats_pub.put(self.done_msg)
         else:
             self.supervisors.discard(name)
             if name == self.run_supervisor and self.sup_gone_at is None:
                 self.sup_gone_at = time.perf_counter()
 
     def check_supervisor(self):
-        """Stop a run whose supervisor is gone for good (killed), so the fleet is free for the next one."""
-        if self.sup_gone_at is not None and time.perf_counter() - self.sup_gone_at > SUPERVISOR_GRACE:
+        """Stop a run whose supervisor is gone for good (killed), so the fleet is free for the next one.
+
+        Only the time this tracker is itself connected counts: while its router is away (restarting)
+        no token can be seen, and the grace starts again once a router or peer is back.
+        """
+        if self.sup_gone_at is None:
+            return
+        now = time.perf_counter()
+        if not node.linked(self.s):
+            self.sup_gone_at = now
+        elif now - self.sup_gone_at > SUPERVISOR_GRACE:
             raise Stop(f"the supervisor is gone (its token for {SUPERVISOR_GRACE:g} s)")
 
     def handle(self, ev, running=True):
@@ -519,7 +533,8 @@ class Tracker:
             result.update(resent_frames=self.resent_frames, duplicates=self.duplicates,
                           late_commands=self.late_commands)
             self.lab = None
-        self.send("done", **result)
+            self.done_msg = wire.encode_stats(self.run, "done", node.identity("tracker", 0), **result)
+        self.stats_pub.put(self.done_msg)
 
     def loop(self):
         self.inbox.on_signals()
