@@ -430,12 +430,9 @@ def test_abort_stops_every_robot_within_half_a_second(tmp_path, roslab):
     assert s["error"] and "interrupted" in s["error"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
-def test_killing_the_bridge_stops_every_robot_within_half_a_second(tmp_path, roslab, sig):
-    fleet = f"ros2kill{int(sig)}"
-    cfg = _config(tmp_path, fleet, "ros2", 30.0)
-    lab = roslab(fleet, cfg)
-    sup = lab.supervisor_async(cfg, tmp_path / "kill")
+def kill_bridge_and_check_zero(lab, sup, sig, label):
+    """Once the robots move, send the bridge ``sig``: every stand-in gets a zero Twist within 0.5 s of
+    it and nothing moves it afterwards. The supervisor is stopped at the end, whatever happened."""
     try:
         lab.wait_moving()
         time.sleep(1.0)
@@ -446,7 +443,7 @@ def test_killing_the_bridge_stops_every_robot_within_half_a_second(tmp_path, ros
         for i in range(1, 5):
             rows, _ = lab.twists(i)
             dt = _first_zero_after(rows, t_kill)
-            print(f"{sig.name}: robot {i} zero Twist after {dt if dt is None else round(dt * 1000, 1)} ms")
+            print(f"{label}: robot {i} zero Twist after {dt if dt is None else round(dt * 1000, 1)} ms")
             assert dt is not None and dt <= 0.5, (i, dt)
             assert not any(r["v"] or r["w"] for r in rows if r["t"] > t_kill + dt)
     finally:
@@ -455,6 +452,14 @@ def test_killing_the_bridge_stops_every_robot_within_half_a_second(tmp_path, ros
             sup.wait(30)
         except subprocess.TimeoutExpired:
             sup.kill()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_killing_the_bridge_stops_every_robot_within_half_a_second(tmp_path, roslab, sig):
+    fleet = f"ros2kill{int(sig)}"
+    cfg = _config(tmp_path, fleet, "ros2", 30.0)
+    lab = roslab(fleet, cfg)
+    kill_bridge_and_check_zero(lab, lab.supervisor_async(cfg, tmp_path / "kill"), sig, sig.name)
 
 
 def _junk(endpoint, domain, fleet, stop):

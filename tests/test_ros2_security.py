@@ -25,7 +25,7 @@ from formation import launch, node, ros2_wire, security, wire
 from runtime_helpers import ROOT, formation_cmd, run_cli, summary
 
 pytest.importorskip("zenoh_ros2_sdk", reason="zenoh-ros2-sdk not installed (pip install -e '.[test]')")
-from test_ros2_bridge import _config, _first_zero_after, roslab  # noqa: E402,F401  (roslab: the fixture)
+from test_ros2_bridge import _config, kill_bridge_and_check_zero, roslab  # noqa: E402,F401  (roslab: the fixture)
 
 FORGER = ROOT / "tests" / "ros2_forger.py"
 MARK = (12.25, -6.5)           # the forger's Twist (tests/ros2_forger.py)
@@ -311,26 +311,7 @@ def test_secured_guard_stops_every_robot_when_the_bridge_is_killed(tmp_path, key
     fleet = "ros2seckill"
     cfg = _config(tmp_path, fleet, "ros2", 30.0)
     lab = roslab(fleet, cfg, keys=keys)
-    sup = lab.supervisor_async(cfg, tmp_path / "kill")
-    try:
-        lab.wait_moving()
-        time.sleep(1.0)
-        t_kill = time.time()
-        lab.procs["bridge"].kill()
-        lab.procs["bridge"].wait(10)
-        time.sleep(1.0)
-        for i in range(1, 5):
-            rows, _ = lab.twists(i)
-            dt = _first_zero_after(rows, t_kill)
-            print(f"secured SIGKILL: robot {i} zero Twist after {dt if dt is None else round(dt * 1000, 1)} ms")
-            assert dt is not None and dt <= 0.5, (i, dt)
-            assert not any(r["v"] or r["w"] for r in rows if r["t"] > t_kill + dt)
-    finally:
-        sup.send_signal(signal.SIGINT)
-        try:
-            sup.wait(30)
-        except subprocess.TimeoutExpired:
-            sup.kill()
+    kill_bridge_and_check_zero(lab, lab.supervisor_async(cfg, tmp_path / "kill"), signal.SIGKILL, "secured SIGKILL")
 
 
 _ROBOT_ROUTER = """
