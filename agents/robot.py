@@ -17,6 +17,13 @@ Each core function is called here, once. How neighbour errors reach
 (:class:`~formation.exchange.WireDelivery`, driven by :meth:`RobotBrain.on_pose`
 and :meth:`RobotBrain.on_error`).
 
+An agent's brain has one row, and its frame step (:meth:`RobotBrain.on_pose`, then the
+command) runs on Python floats, not on 1-element arrays, which cost numpy's per-call
+overhead many times over: the same controller functions (``controller.*_terms``,
+``coupling_row``, ``Sharing.decide_row``), in the same order, so the same bits as the rows
+of :meth:`sense` and :meth:`act` (``tests/test_core_brain.py``). The pending frame is then
+held as floats.
+
 Agent, lockstep: at frame k the error ``xi_i(k)`` is published at once, and
 the command waits until the wanted message of every neighbour is in.
 Realtime: the command is computed at once from the newest neighbour errors held.
@@ -54,6 +61,10 @@ class RobotBrain:
         self.nbrs = [int(j) for j in self.neighbours.senders]   # increasing ids
         self.next_k = 0                      # lockstep: the frame expected next
         self.last_pose_k = -1
+        if len(robots) == 1:                 # the one-row (agent) step on floats: its constants as floats
+            self._offset = sc.reference.offsets[robots.start].tolist()
+            g = sc.gains
+            self._gains = [(float(g.kp[a]), float(g.kd[a]), float(g.kp_c[a]), float(g.kd_c[a])) for a in (0, 1)]
 
     # ------------------------------------------------------------ the frame step (any number of rows)
     def sense(self, k, z, valid):
@@ -99,10 +110,10 @@ class RobotBrain:
         elif k != self.next_k or self.pending is not None:
             return [], "stale"
         self.last_pose_k = k
-        xi = self.sense(k, np.array([p], dtype=float), np.array([ok]))
+        xi = self._sense_row(k, p, ok)
         out = []
-        if self.sharing.decide(k, xi)[0]:
-            out.append(("error", k, xi[0]))
+        if self.sharing.decide_row(k, xi):
+            out.append(("error", k, xi))
         elif self.holds:
             out.append(("hold", k))
         if self.realtime:
@@ -126,8 +137,43 @@ class RobotBrain:
             return None
         if not self.realtime and not self.wire.take_wanted(self.pending[0]):
             return None
-        k, z, xi, v, omega = self.act()
-        return ("cmd", k, float(v[0]), float(omega[0]), z[0], xi[0])
+        return self._act_row()
+
+    def _sense_row(self, k, p, ok):
+        """:meth:`sense` of a one-row brain on floats; returns ``xi(k)`` as 4 floats.
+
+        The pending frame is kept as ``(k, [x, y, theta], xi, [r''_x, r''_y])`` (floats). A dropout
+        after the first frame (dead reckoning through the body model) takes :meth:`sense` itself.
+        """
+        if not ok and self.est is not None:
+            self.sense(k, np.array([p], dtype=float), np.array([ok]))
+            k, z, xi, rdd = self.pending
+            self.pending = (k, z[0].tolist(), xi[0].tolist(), rdd[0].tolist())
+            return self.pending[2]
+        sc = self.sc
+        x, y, th = float(p[0]), float(p[1]), float(p[2])
+        self.est = np.array([[x, y, th]])
+        (cx, cy), (rdx, rdy), cdd = sc.reference.path.at_floats(k * sc.dt)   # at_rows: offsets + c
+        ex, ey, edx, edy = controller.error_terms(x, y, th, float(self.zeta[0]), self._offset[0] + cx,
+                                                  self._offset[1] + cy, rdx, rdy)
+        xi = [ex, ey, float(edx), float(edy)]
+        self.pending = (k, [x, y, th], xi, cdd)
+        return xi
+
+    def _act_row(self):
+        """:meth:`act` of a one-row brain on floats: ``("cmd", k, v, omega, pose used, xi)``."""
+        k, z, xi, rdd = self.pending
+        nb = self.neighbours
+        c0, c1, c2, c3 = controller.coupling_row(xi, nb.held.tolist(), nb.has.tolist())
+        w1 = controller.input_term(rdd[0], xi[0], xi[2], c0, c2, *self._gains[0])
+        w2 = controller.input_term(rdd[1], xi[1], xi[3], c1, c3, *self._gains[1])
+        v, omega, zeta_next = controller.compensator_terms(w1, w2, z[2], float(self.zeta[0]), self.sc.dt)
+        omega, zeta_next = float(omega), float(zeta_next)
+        self.zeta[0] = zeta_next
+        self.v[0], self.omega[0] = v, omega
+        self.pending = None
+        self.next_k = k + 1
+        return ("cmd", k, v, omega, z, xi)
 
     def waiting_for(self):
         """Neighbours (0-based) whose message the pending lockstep frame still waits for."""

@@ -1,7 +1,12 @@
 """The control law: dynamic compensator plus coupled PD (paper section III, corrected).
 
-All functions are pure and vectorised over n robots (the reference simulation
-passes the whole fleet, an agent process passes its own row). Units: m, s, rad.
+All functions are pure. The ``*_terms`` functions take each quantity as its own
+argument and use element-wise operations only, so they run on ``(n,)`` columns
+(the reference simulation's whole fleet) and on Python floats (an agent's own
+robot) alike, and round the same way in both: the array functions below call
+them column by column, an agent's one-row brain calls them on floats
+(:mod:`formation.agents.robot`), without numpy's per-call cost on 1-element
+arrays. Units: m, s, rad.
 
 Per robot, with compensator state ``zeta`` (forward speed, m/s) and measured
 pose ``(x, y, theta)``::
@@ -47,17 +52,20 @@ class Gains:
         return cls(*(np.asarray(g[k], dtype=float) for k in ("kp", "kd", "kp_coupling", "kd_coupling")))
 
 
+def error_terms(x, y, theta, zeta, rx, ry, rdx, rdy):
+    """``(e_x, e_y, e'_x, e'_y) = (r - h, r' - zeta (cos theta, sin theta))`` (m, m/s), term by term."""
+    return rx - x, ry - y, rdx - zeta * np.cos(theta), rdy - zeta * np.sin(theta)
+
+
 def tracking_error(pose, zeta, r, rd):
     """``xi = (r - h, r' - h')`` as ``(n, 4)``, with ``h' = zeta (cos theta, sin theta)``.
 
     ``pose`` ``(n, 3)`` measured; ``zeta`` ``(n,)``; ``r`` ``(n, 2)``; ``rd`` ``(n, 2)`` or ``(1, 2)``.
     """
     pose = np.asarray(pose, dtype=float)
-    th = pose[:, 2]
     xi = np.empty((pose.shape[0], 4))
-    xi[:, 0:2] = r - pose[:, 0:2]
-    xi[:, 2] = rd[:, 0] - zeta * np.cos(th)
-    xi[:, 3] = rd[:, 1] - zeta * np.sin(th)
+    xi[:, 0], xi[:, 1], xi[:, 2], xi[:, 3] = error_terms(pose[:, 0], pose[:, 1], pose[:, 2], zeta,
+                                                         r[:, 0], r[:, 1], rd[:, 0], rd[:, 1])
     return xi
 
 
@@ -72,6 +80,25 @@ def coupling_sum(xi_self, xi_neighbours):
     for row in xi_neighbours:
         acc += xi_self - row
     return acc
+
+
+def coupling_row(xi_self, xi_neighbours, has):
+    """``sum_j (xi_i - xi_j)`` for one robot on Python floats: 4 floats from 4 floats and rows of 4.
+
+    Rows whose ``has`` is false (no data yet) add nothing. Summed in the order given from 0.0,
+    as :func:`fleet_coupling` sums (``np.bincount`` adds each robot's edges in order from 0.0,
+    and adding its 0.0 for a masked edge leaves a sum that starts at +0.0 unchanged), so it rounds
+    the same.
+    """
+    s0 = s1 = s2 = s3 = 0.0
+    a0, a1, a2, a3 = xi_self
+    for (b0, b1, b2, b3), h in zip(xi_neighbours, has):
+        if h:
+            s0 += a0 - b0
+            s1 += a1 - b1
+            s2 += a2 - b2
+            s3 += a3 - b3
+    return s0, s1, s2, s3
 
 
 def fleet_coupling(xi, receivers, senders, mask=None, neighbour_xi=None):
@@ -95,34 +122,53 @@ def fleet_coupling(xi, receivers, senders, mask=None, neighbour_xi=None):
     return out
 
 
+def input_term(rdd, e, ed, c, cd, kp, kd, kp_c, kd_c):
+    """One axis of ``w = r'' + kd e' + kp e + kd_c C_e' + kp_c C_e`` (m/s^2), summed left to right.
+
+    ``e``, ``ed`` the robot's error and its rate on that axis; ``c``, ``cd`` the coupling sums
+    of both; the gains of that axis.
+    """
+    return rdd + kd * ed + kp * e + kd_c * cd + kp_c * c
+
+
 def coupled_input(xi, csum, rdd, gains: Gains):
     """``w = r'' + kd e' + kp e + kd_c C_e' + kp_c C_e`` (m/s^2), ``(n, 2)``.
 
     ``csum`` is the coupling sum ``(n, 4)`` from :func:`coupling_sum` or
     :func:`fleet_coupling`.
     """
-    return (rdd + gains.kd * xi[:, 2:4] + gains.kp * xi[:, 0:2]
-            + gains.kd_c * csum[:, 2:4] + gains.kp_c * csum[:, 0:2])
+    w = np.empty((xi.shape[0], 2))
+    for a in (0, 1):
+        w[:, a] = input_term(rdd[:, a], xi[:, a], xi[:, 2 + a], csum[:, a], csum[:, 2 + a],
+                             gains.kp[a], gains.kd[a], gains.kp_c[a], gains.kd_c[a])
+    return w
 
 
 def guarded(zeta):
-    """zeta with ``|zeta| < ZETA_MIN`` replaced by ``+-ZETA_MIN`` (sign of zeta, + for 0)."""
+    """zeta with ``|zeta| < ZETA_MIN`` replaced by ``+-ZETA_MIN`` (sign of zeta, + for 0; NaN stays)."""
+    if isinstance(zeta, float):
+        return (-ZETA_MIN if zeta < 0 else ZETA_MIN) if abs(zeta) < ZETA_MIN else zeta
     zeta = np.asarray(zeta, dtype=float)
     small = np.abs(zeta) < ZETA_MIN
     return np.where(small, np.where(zeta < 0, -ZETA_MIN, ZETA_MIN), zeta)
 
 
-def compensator(w, theta, zeta, dt):
-    """Dynamic compensator (paper 10-12): returns ``(v, omega, zeta_next)``.
+def compensator_terms(w1, w2, theta, zeta, dt):
+    """Dynamic compensator (paper 10-12) term by term: ``(v, omega, zeta_next)``.
 
-    ``v = zeta`` (m/s), ``omega = u2 / zeta`` (rad/s), ``zeta_next = zeta + dt u1``.
+    ``u1 = w1 cos theta + w2 sin theta``, ``u2 = -w1 sin theta + w2 cos theta`` (m/s^2);
+    ``v = zeta`` (m/s), ``omega = u2 / zeta`` (rad/s, guarded), ``zeta_next = zeta + dt u1``.
     """
     c, s = np.cos(theta), np.sin(theta)
-    u1 = w[:, 0] * c + w[:, 1] * s
-    u2 = -w[:, 0] * s + w[:, 1] * c
-    v = np.array(zeta, dtype=float)
-    omega = u2 / guarded(zeta)
-    return v, omega, zeta + dt * u1
+    u1 = w1 * c + w2 * s
+    u2 = -w1 * s + w2 * c
+    return zeta, u2 / guarded(zeta), zeta + dt * u1
+
+
+def compensator(w, theta, zeta, dt):
+    """Dynamic compensator (paper 10-12) on ``(n, 2)`` inputs: returns ``(v, omega, zeta_next)``."""
+    _, omega, zeta_next = compensator_terms(w[:, 0], w[:, 1], theta, zeta, dt)
+    return np.array(zeta, dtype=float), omega, zeta_next
 
 
 def initial_zeta(rd0):

@@ -47,6 +47,8 @@ publication.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import wire
@@ -147,6 +149,27 @@ class Sharing:
         """Whether frames without a publication send a hold marker (event trigger, lockstep)."""
         return self.event and lockstep
 
+    def decide_row(self, k, xi):
+        """:meth:`decide` for a one-row sharing (an agent) on 4 floats ``xi(k)``: publish or not.
+
+        The same operations as :func:`error_distance` on a row (``math.sqrt`` is correctly rounded,
+        as ``np.sqrt`` is), with the same threshold, so the same decision bit for bit.
+        """
+        if not self.event:
+            pub = publishes(k, self.share_every)
+        elif k == 0:
+            pub = True
+        else:
+            l0, l1, l2, l3 = self.last[0].tolist()
+            d0, d1, d2, d3 = xi[0] - l0, xi[1] - l1, xi[2] - l2, xi[3] - l3
+            pub = math.sqrt(((d0 * d0 + d1 * d1) + d2 * d2) + d3 * d3) > event_threshold(
+                k, self.dt, self.c0, self.c1, self.alpha)
+        if pub:
+            if self.event:
+                self.last[0] = xi
+            self.published[0] += 1
+        return bool(pub)
+
     def decide(self, k, xi):
         """Bool ``(rows,)``: who publishes ``xi(k)`` (``(rows, 4)``) at frame k."""
         if not self.event:
@@ -211,6 +234,19 @@ class NeighbourErrors:
             held[arrive] = xi[arrive]
             self.has[edges] |= arrive
         self.used[edges] = s
+        return arrive
+
+
+    def take_one(self, e, s, xi):
+        """:meth:`take` on the one edge ``e`` (an agent's), with ``xi`` 4 floats; returns whether kept."""
+        if self.loss <= 0:
+            arrive = True
+        else:
+            arrive = not lost(self.seed, int(self.receivers[e]), int(self.senders[e]), s, self.loss)
+        if arrive:
+            self.held[e] = xi
+            self.has[e] = True
+        self.used[e] = s
         return arrive
 
 
@@ -314,7 +350,7 @@ class WireDelivery:
             return "stale"
         if k > newest_k + t.delay_frames + t.share_every + HORIZON:
             return "future"
-        self.buf[e][k] = (None if xi is None else np.asarray(xi, dtype=float), size)
+        self.buf[e][k] = (xi, size)
         if self.realtime:
             self._count(e, xi is None, size, +1)     # realtime: delivered on arrival
         return None
@@ -341,7 +377,7 @@ class WireDelivery:
             if not self.realtime:
                 self._count(e, True, size, +1)
             return
-        if self.table.take(slice(e, e + 1), s, x[None, :])[0]:
+        if self.table.take_one(e, s, x):
             if not self.realtime:
                 self._count(e, False, size, +1)
         else:

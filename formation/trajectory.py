@@ -23,6 +23,7 @@ Kinds:
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -75,6 +76,8 @@ class CentrePath:
             object.__setattr__(self, "_segs", segs)
             object.__setattr__(self, "_starts", np.concatenate([[0.0], np.cumsum(lengths)[:-1]]))
             object.__setattr__(self, "_perimeter", float(lengths.sum()))
+            object.__setattr__(self, "_starts_list", self._starts.tolist())
+            object.__setattr__(self, "_segs_f", [(k, n, tuple(p.tolist()), float(psi)) for k, n, p, psi in segs])
         elif self.kind == "figure-eight":
             A, B = self.length_x / 2, self.length_y / 2
             phi = np.linspace(0.0, 2 * math.pi, 20001)
@@ -93,37 +96,40 @@ class CentrePath:
         return self._perimeter / self.speed
 
     def at(self, t: float):
+        """``(c, c', c'')`` at t (s) as ``(2,)`` arrays (m, m/s, m/s^2)."""
+        c, cd, cdd = self.at_floats(t)
+        return np.array(c), np.array(cd), np.array(cdd)
+
+    def at_floats(self, t: float):
+        """``(c, c', c'')`` at t (s) as pairs of floats (what :meth:`at` puts in arrays)."""
         if self.kind == "platoon-rectangle":
             return self._rectangle(t)
         if self.kind == "circle":
             R, v = self.radius, self.speed
             ph = v * t / R
             s, c = math.sin(ph), math.cos(ph)
-            return (np.array([R * s, R * c]), np.array([v * c, -v * s]),
-                    np.array([-(v * v / R) * s, -(v * v / R) * c]))
+            return (R * s, R * c), (v * c, -v * s), (-(v * v / R) * s, -(v * v / R) * c)
         A, B, W = self.length_x / 2, self.length_y / 2, self._W
         s1, c1 = math.sin(W * t), math.cos(W * t)
         s2, c2 = math.sin(2 * W * t), math.cos(2 * W * t)
-        return (np.array([A * s1, B * s2]), np.array([A * W * c1, 2 * B * W * c2]),
-                np.array([-A * W * W * s1, -4 * B * W * W * s2]))
+        return (A * s1, B * s2), (A * W * c1, 2 * B * W * c2), (-A * W * W * s1, -4 * B * W * W * s2)
 
     def _rectangle(self, t: float):
         v, R = self.speed, self.corner_radius
         s = math.fmod(v * t, self._perimeter)
         if s < 0:
             s += self._perimeter
-        idx = int(np.searchsorted(self._starts, s, side="right")) - 1
-        kind, _length, p0, psi0 = self._segs[idx]
-        sigma = s - self._starts[idx]
+        idx = bisect.bisect_right(self._starts_list, s) - 1
+        kind, _length, (p0x, p0y), psi0 = self._segs_f[idx]
+        sigma = s - self._starts_list[idx]
         if kind == 0:
-            tangent = np.array([math.cos(psi0), math.sin(psi0)])
-            return p0 + sigma * tangent, v * tangent, np.zeros(2)
-        centre = p0 + R * np.array([math.sin(psi0), -math.cos(psi0)])
+            tx, ty = math.cos(psi0), math.sin(psi0)
+            return (p0x + sigma * tx, p0y + sigma * ty), (v * tx, v * ty), (0.0, 0.0)
+        cx, cy = p0x + R * math.sin(psi0), p0y + R * -math.cos(psi0)
         psi = psi0 - sigma / R
         sp, cp = math.sin(psi), math.cos(psi)
-        pos = centre + R * np.array([-sp, cp])
-        psi_dot = -v / R
-        return pos, v * np.array([cp, sp]), v * psi_dot * np.array([-sp, cp])
+        vpd = v * (-v / R)                     # v psi', psi' = -v/R on a clockwise arc
+        return (cx + R * -sp, cy + R * cp), (v * cp, v * sp), (vpd * -sp, vpd * cp)
 
 
 class Reference:
