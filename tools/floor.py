@@ -12,6 +12,14 @@ or main-thread hand-off: all work happens in Zenoh's callbacks, so this is what 
 Zenoh allows for the pattern on this machine. `tools/bench.py` reports the project's lockstep
 frames/s as a ratio to this floor, measured in the same run.
 
+With ``--realtime [--rate HZ]`` the tracker publishes each frame on the wall clock instead of
+waiting, and each agent puts its command at once on its pose (as the project's realtime agents
+do, from the newest neighbour errors held): the tracker reports late frames (published more than
+a frame period after their time), missing commands (a robot's command of frame k not in when frame
+k + 1 starts) and the pose -> command latency percentiles, what `formation run` reports in
+realtime. Every run also reports the CPU time of each role per frame (from /proc, over the frames
+only: from the tracker's first frame to its last).
+
 The frame number travels in the first 4 bytes of each payload; the rest is padding.
 Prints ``frames/s`` (or one JSON object with ``--json``). Every wait is bounded.
 """
@@ -117,12 +125,17 @@ def role_agent(a):
     def on_pose(sample):
         k = _frame(sample.payload)
         err_pub.put(_payload(k, sz["error"]))
+        if a.realtime:                         # realtime: the command at once, from what is held
+            cmd_pub.put(_payload(k, sz["cmd"]))
+            return
         with lock:
             state["pose"] = k
             try_cmd()
 
     def on_error(sample):
         k = _frame(sample.payload)
+        if a.realtime:
+            return
         with lock:
             got.setdefault(k, set()).add(str(sample.key_expr))
             try_cmd()
@@ -187,11 +200,55 @@ def role_tracker(a):
         else:
             publish(k + 1)
 
+    if a.realtime:
+        sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(lambda sample: on_cmd_rt(sample)))
+        rt = {"t_pub": [0.0] * frames, "got": [0] * frames, "lat": []}
+
+        def on_cmd_rt(sample):
+            now = time.perf_counter()
+            k = _frame(sample.payload)
+            with lock:
+                if 0 <= k < frames:
+                    rt["got"][k] += 1
+                    rt["lat"].append(1000.0 * (now - rt["t_pub"][k]))
+
+        print(json.dumps({"event": "start"}), flush=True)
+        dt = 1.0 / a.rate
+        t0 = time.perf_counter() + dt
+        late = missing = 0
+        for k in range(frames + 1):
+            wait = t0 + k * dt - time.perf_counter()
+            if wait > 0:
+                finished.wait(wait)            # never set: a bounded sleep
+            with lock:
+                if k > 0:
+                    missing += m - rt["got"][k - 1]
+                if k == frames:
+                    break
+                if time.perf_counter() - (t0 + k * dt) > dt:
+                    late += 1
+                rt["t_pub"][k] = time.perf_counter()
+            publish(k)
+        wall = time.perf_counter() - t0
+        print(json.dumps({"event": "end"}), flush=True)
+        lat = sorted(rt["lat"])
+        pct = (lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] if lat else None)
+        print(json.dumps({"robots": m, "frames": frames, "wall_s": wall, "frames_per_s": None, "realtime": True,
+                          "rate_hz": a.rate, "late_frames": late, "missing_cmds": missing,
+                          "p50_ms": pct(0.50), "p99_ms": pct(0.99), "error": None}), flush=True)
+        s.put(f"{FLEET}/end", b"")
+        time.sleep(0.2)
+        for e in (sub, watch, truth, *pubs):
+            e.undeclare()
+        s.close()
+        return
     sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd))
+    print(json.dumps({"event": "start"}), flush=True)
     t0 = time.perf_counter()
     publish(0)
     ok = finished.wait(RUN_TIMEOUT)
     wall = time.perf_counter() - t0
+    print(json.dumps({"event": "end"}), flush=True)
     print(json.dumps({"robots": m, "frames": state["k"] if not ok else frames, "wall_s": wall,
                       "frames_per_s": frames / wall if ok else None,
                       "error": None if ok else f"stalled at frame {state['k']}"}), flush=True)
@@ -209,17 +266,42 @@ def _free_port():
         return sk.getsockname()[1]
 
 
-def measure(robots, frames=600, preset=None, generator="ring", direct=False) -> dict:
-    """Run the floor once; returns ``{"robots", "frames", "wall_s", "frames_per_s", "error"}``.
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid) -> float:
+    """User + system CPU seconds of process ``pid`` so far (from /proc); 0.0 once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def cpu_per_frame(before, after, frames) -> dict:
+    """CPU ms per frame of each role from two ``{name: cpu s}`` snapshots; agents as their mean and max."""
+    used = {n: 1000.0 * (after[n] - before[n]) / frames for n in before}
+    agents = [v for n, v in used.items() if n.startswith("agent")]
+    out = {n: v for n, v in used.items() if not n.startswith("agent")}
+    out.update(agent_mean=sum(agents) / len(agents) if agents else None, agent_max=max(agents, default=None),
+               total=sum(used.values()))
+    return out
+
+
+def measure(robots, frames=600, preset=None, generator="ring", direct=False, realtime=False, rate=30.0) -> dict:
+    """Run the floor once; returns ``{"robots", "frames", "wall_s", "frames_per_s", "cpu_ms_per_frame",
+    "error"}`` (and with ``realtime`` the late frames, missing commands and latency percentiles).
 
     ``direct``: every callback on Zenoh's network thread (``indirect=False``) instead of the
-    per-subscriber Python thread zenoh-python uses by default."""
+    per-subscriber Python thread zenoh-python uses by default. ``cpu_ms_per_frame``: each role's
+    CPU per frame over the frames only (:func:`cpu_per_frame`)."""
     if preset is None and generator is None:
         generator = "ring"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     base = [sys.executable, os.path.abspath(__file__), "role", "--endpoint", endpoint, "--robots", str(robots),
             "--frames", str(frames)] + (["--preset", preset] if preset else ["--generator", generator]) + (
-            ["--direct"] if direct else [])
+            ["--direct"] if direct else []) + (["--realtime", "--rate", str(rate)] if realtime else [])
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     procs = [subprocess.Popen(base + ["--name", "router"], env=env, stdin=subprocess.DEVNULL)]
     t_end = time.monotonic() + START_TIMEOUT
@@ -230,6 +312,7 @@ def measure(robots, frames=600, preset=None, generator="ring", direct=False) -> 
             break
         except OSError:
             time.sleep(0.05)
+    names = ["router"]
     try:
         procs += [subprocess.Popen(base + ["--name", "agent", "--id", str(i)], env=env, stdin=subprocess.DEVNULL)
                   for i in range(robots)]
@@ -237,9 +320,27 @@ def measure(robots, frames=600, preset=None, generator="ring", direct=False) -> 
         tracker = subprocess.Popen(base + ["--name", "tracker"], env=env, stdin=subprocess.DEVNULL,
                                    stdout=subprocess.PIPE, text=True)
         procs.append(tracker)
-        out, _ = tracker.communicate(timeout=START_TIMEOUT + RUN_TIMEOUT + 10)
-        lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-        return json.loads(lines[-1]) if lines else {"robots": robots, "error": "the floor tracker printed nothing"}
+        names += [f"agent{i + 1}" for i in range(robots)] + ["supervisor", "tracker"]
+        snaps, result = {}, None
+        killer = threading.Timer(START_TIMEOUT + RUN_TIMEOUT + 10, tracker.kill)   # bounds the reads below
+        killer.start()
+        try:
+            for line in tracker.stdout:
+                if not line.startswith("{"):
+                    continue
+                msg = json.loads(line)
+                if msg.get("event") in ("start", "end"):
+                    snaps[msg["event"]] = {n: cpu_seconds(p.pid) for n, p in zip(names, procs)}
+                else:
+                    result = msg
+        finally:
+            killer.cancel()
+            tracker.wait()
+        if result is None:
+            return {"robots": robots, "error": "the floor tracker printed nothing"}
+        if result.get("error") is None and len(snaps) == 2:
+            result["cpu_ms_per_frame"] = cpu_per_frame(snaps["start"], snaps["end"], result["frames"])
+        return result
     finally:
         for p in procs:
             try:
@@ -265,6 +366,8 @@ def main(argv=None):
     for p in (ap, r):
         p.add_argument("--direct", action="store_true",
                        help="callbacks on Zenoh's network thread (indirect=False), not zenoh-python's own thread")
+        p.add_argument("--realtime", action="store_true", help="frames on the wall clock (see above)")
+        p.add_argument("--rate", type=float, default=30.0, help="realtime frame rate, Hz")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     if a.cmd == "role":
@@ -275,14 +378,23 @@ def main(argv=None):
         {"router": role_router, "tracker": role_tracker, "agent": role_agent,
          "supervisor": role_supervisor}[a.name](a)
         return 0
-    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct)
+    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct, a.realtime, a.rate)
     if a.json:
         print(json.dumps(res))
     elif res.get("error"):
         print(f"floor: error: {res['error']}", file=sys.stderr)
     else:
-        print(f"floor: {a.robots} robots, {res['frames']} frames in {res['wall_s']:.2f} s: "
-              f"{res['frames_per_s']:.0f} frames/s")
+        cpu = res.get("cpu_ms_per_frame") or {}
+        split = ", ".join(f"{n} {cpu[n]:.2f}" for n in ("router", "tracker", "agent_mean", "supervisor", "total")
+                          if cpu.get(n) is not None)
+        if a.realtime:
+            print(f"floor: {a.robots} robots, {res['frames']} frames at {a.rate:g} Hz: {res['late_frames']} late "
+                  f"frames, {res['missing_cmds']} missing commands, pose->command p50 {res['p50_ms']:.2f} / "
+                  f"p99 {res['p99_ms']:.2f} ms")
+        else:
+            print(f"floor: {a.robots} robots, {res['frames']} frames in {res['wall_s']:.2f} s: "
+                  f"{res['frames_per_s']:.0f} frames/s")
+        print(f"floor: CPU ms per frame: {split}")
     return 1 if res.get("error") else 0
 
 
