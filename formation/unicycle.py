@@ -29,6 +29,8 @@ DIAMETER = 0.07
 #: below this |omega| (rad/s) a frame is integrated as a straight line.
 OMEGA_STRAIGHT = 1e-9
 
+_EPS = float(np.finfo(float).eps)   # what np.sinc divides by at 0
+
 
 def wrap_angle(theta):
     """Wrap angles (rad) to the half-open interval (-pi, pi]."""
@@ -90,3 +92,34 @@ def step(pose, v, omega, dt, wheel_speed_max=WHEEL_SPEED_MAX, axle_length=AXLE_L
     """
     v_eff, omega_eff = wheel_limits(v, omega, wheel_speed_max, axle_length)
     return integrate(pose, v_eff, omega_eff, dt), v_eff, omega_eff
+
+
+def step_one(pose, v, omega, dt, wheel_speed_max=WHEEL_SPEED_MAX, axle_length=AXLE_LENGTH):
+    """:func:`step` for one body on Python floats: ``pose`` 3 floats, ``v``, ``omega``, ``dt`` floats.
+
+    Returns ``([x, y, theta], v_effective, omega_effective)``. The operations of
+    :func:`wheel_limits` and :func:`integrate`, in the same order, on floats (``np.sin``, ``np.cos``
+    and ``np.mod`` on a float round as on an array), so the same bits as a row of :func:`step`
+    (``tests/test_core_unicycle.py``) without numpy's per-call cost on 1-element arrays: the
+    realtime tracker integrates one body per command that arrives.
+    """
+    x, y, th = pose
+    if wheel_speed_max > 0:
+        half = 0.5 * axle_length
+        v_r = min(max(v + omega * half, -wheel_speed_max), wheel_speed_max)
+        v_l = min(max(v - omega * half, -wheel_speed_max), wheel_speed_max)
+        v, omega = 0.5 * (v_r + v_l), (v_r - v_l) / axle_length
+    th_new = th + omega * dt
+    if abs(omega) < OMEGA_STRAIGHT:
+        x_new = x + v * dt * float(np.cos(th))
+        y_new = y + v * dt * float(np.sin(th))
+    else:
+        half = 0.5 * omega * dt
+        a = np.pi * (half / np.pi) or _EPS         # np.sinc(h / pi): sin(pi x) / (pi x), x = h / pi (eps at 0)
+        chord = v * dt * (float(np.sin(a)) / a)
+        mid = th + half
+        x_new = x + chord * float(np.cos(mid))
+        y_new = y + chord * float(np.sin(mid))
+    th_wrapped = np.pi - float(np.mod(np.pi - th_new, 2.0 * np.pi))
+    return [x_new, y_new, th_wrapped], v, omega
+

@@ -92,3 +92,38 @@ def test_reference_brain_is_one_brain_over_all_rows():
         one = RobotBrain(sc, i)
         np.testing.assert_array_equal(one.sense(0, z[i:i + 1], ok[i:i + 1]), xi[i:i + 1])
     assert whole.neighbours.held.shape == (6, 4) and list(whole.neighbours.local) == list(sc.receivers)
+
+
+def test_controller_terms_on_floats_give_the_bits_of_the_array_functions():
+    """An agent runs the controller on Python floats (controller.*_terms, coupling_row); the reference on
+    (m,) columns of the same functions. Random states, including |zeta| < ZETA_MIN, zeta = 0 and
+    negative, must give the same bits as the array functions."""
+    from formation import controller
+    rng = np.random.default_rng(5)
+    n = 5000
+    pose = np.column_stack([rng.normal(0, 1, n), rng.normal(0, 1, n), rng.uniform(-4, 4, n)])
+    zeta = rng.normal(0.1, 0.1, n)
+    zeta[::9] = rng.normal(0, 1e-3, len(zeta[::9]))
+    zeta[::17] = 0.0
+    r, rd, rdd = rng.normal(0, 1, (n, 2)), rng.normal(0, 0.1, (n, 2)), rng.normal(0, 0.1, (n, 2))
+    gains = controller.Gains(*(rng.uniform(0.1, 5, 2) for _ in range(4)))
+    xi = controller.tracking_error(pose, zeta, r, rd)
+    nbr = rng.normal(0, 0.1, (n, 3, 4))
+    has = rng.random((n, 3)) < 0.8
+    # the fleet's coupling: robot i receives from 3 neighbours (edges sorted by receiver), some without data
+    recv = np.repeat(np.arange(n), 3)
+    csum = controller.fleet_coupling(xi, recv, recv, mask=has.ravel(), neighbour_xi=nbr.reshape(-1, 4))
+    w = controller.coupled_input(xi, csum, rdd, gains)
+    v, omega, zeta_next = controller.compensator(w, pose[:, 2], zeta, 1 / 30)
+    g = [(float(gains.kp[a]), float(gains.kd[a]), float(gains.kp_c[a]), float(gains.kd_c[a])) for a in (0, 1)]
+    for i in range(0, n):
+        x, y, th = pose[i].tolist()
+        e = [float(t) for t in controller.error_terms(x, y, th, float(zeta[i]), *r[i].tolist(), *rd[i].tolist())]
+        assert e == xi[i].tolist()
+        c = controller.coupling_row(e, nbr[i].tolist(), has[i].tolist())
+        assert list(c) == csum[i].tolist()
+        w1 = controller.input_term(float(rdd[i, 0]), e[0], e[2], c[0], c[2], *g[0])
+        w2 = controller.input_term(float(rdd[i, 1]), e[1], e[3], c[1], c[3], *g[1])
+        assert [w1, w2] == w[i].tolist()
+        vi, oi, zi = controller.compensator_terms(w1, w2, th, float(zeta[i]), 1 / 30)
+        assert (vi, float(oi), float(zi)) == (v[i], omega[i], zeta_next[i])

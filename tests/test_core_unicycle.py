@@ -145,3 +145,27 @@ def test_wrap_angle_half_open_interval():
     k = (x - y) / (2 * math.pi)
     np.testing.assert_allclose(k, np.round(k), atol=1e-12)
     np.testing.assert_array_equal(wrap_angle(np.array([-math.pi, math.pi])), [math.pi, math.pi])
+
+
+@pytest.mark.parametrize("wheel_speed_max", [unicycle.WHEEL_SPEED_MAX, 0.0])
+@pytest.mark.parametrize("dt", [1 / 30, 0.0, 0.0123])
+def test_step_one_on_floats_gives_the_bits_of_a_row_of_step(wheel_speed_max, dt):
+    """The realtime tracker (one body per command) and the lockstep lab of a few bodies step on floats:
+    the same bits as the array step, on arcs, straight lines (|omega| < OMEGA_STRAIGHT, 0), clipped
+    wheels and zero speed."""
+    rng = np.random.default_rng(11)
+    n = 20000
+    q = np.column_stack([rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.uniform(-4, 4, n)])
+    v = rng.uniform(-0.3, 0.3, n)
+    w = rng.uniform(-8, 8, n)
+    w[::7] = rng.normal(0, 1e-9, len(w[::7]))
+    w[::11] = 0.0
+    v[::13] = 0.0
+    want, v_eff, w_eff = step(q, v, w, dt, wheel_speed_max, unicycle.AXLE_LENGTH)
+    got = [unicycle.step_one(q[i].tolist(), float(v[i]), float(w[i]), dt, wheel_speed_max, unicycle.AXLE_LENGTH)
+           for i in range(n)]
+    assert [g[0] for g in got] == want.tolist()
+    assert [g[1] for g in got] == v_eff.tolist() and [g[2] for g in got] == w_eff.tolist()
+    assert (np.abs(w) < unicycle.OMEGA_STRAIGHT).sum() > 1000     # both branches were taken
+    if wheel_speed_max:
+        assert (np.abs(v_eff) < np.abs(v) - 1e-12).sum() > 1000  # and the wheel limit cut in

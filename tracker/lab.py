@@ -19,6 +19,10 @@ from formation.scenario import Scenario
 #: realtime: a robot is stopped no later than this (s) after its last command arrived: at the last
 #: frame before its command would be older than this (frames are checked once per frame period).
 COMMAND_TIMEOUT = 0.5
+#: lockstep: up to this many bodies are stepped one by one on floats, more on arrays (the same bits,
+#: tests/test_core_unicycle.py). Measured here (load 6): 4 bodies 17 against 58 us a frame, 16 bodies
+#: 101 against 112, 24 bodies 194 against 122.
+ONE_BY_ONE_MAX = 16
 
 
 def perturbations_from(items, sc: Scenario):
@@ -63,8 +67,18 @@ class Lab:
         return self.q.copy(), z, ok
 
     def step(self, v, omega):
-        """Lockstep: one frame of every body with commands ``v`` (m/s), ``omega`` (rad/s), ``(m,)``."""
-        self.q, _, _ = unicycle.step(self.q, v, omega, self.sc.dt, self.wmax, self.axle)
+        """Lockstep: one frame of every body with commands ``v`` (m/s), ``omega`` (rad/s), ``(m,)``.
+
+        Up to :data:`ONE_BY_ONE_MAX` bodies one at a time on floats (``unicycle.step_one``, the same
+        bits as the array step, cheaper for a few bodies), else on the arrays.
+        """
+        if self.sc.m <= ONE_BY_ONE_MAX:
+            dt, wmax, axle = self.sc.dt, self.wmax, self.axle
+            vl, wl = np.asarray(v, dtype=float).tolist(), np.asarray(omega, dtype=float).tolist()
+            self.q = np.array([unicycle.step_one(p, vi, wi, dt, wmax, axle)[0]
+                               for p, vi, wi in zip(self.q.tolist(), vl, wl)])
+        else:
+            self.q, _, _ = unicycle.step(self.q, v, omega, self.sc.dt, self.wmax, self.axle)
 
     # ------------------------------------------------------------ realtime
     def _integrate(self, idx, t):
@@ -74,7 +88,10 @@ class Lab:
 
     def command(self, i, v, omega, t):
         """Realtime: robot i's command ``(v, omega)`` arrives at experiment time t (s)."""
-        self._integrate(np.array([i]), t)
+        dt = max(t - float(self.t_robot[i]), 0.0)       # robot i alone, on floats (unicycle.step_one)
+        self.q[i], _, _ = unicycle.step_one(self.q[i].tolist(), float(self.v[i]), float(self.omega[i]), dt,
+                                            self.wmax, self.axle)
+        self.t_robot[i] += dt
         self.v[i], self.omega[i], self.t_cmd[i] = v, omega, t
         if self.stopped[i]:
             self.stopped[i] = False
