@@ -74,13 +74,32 @@ class Recorder:
         with arrays, of the robots ``i`` (a slice)."""
         if k >= self.sc.frames:
             return "stale"
-        if self.have_cmd[k, i].any():            # i: one robot, or a slice of rows (the reference)
+        if type(i) is int:                       # one robot (the supervisor, per message)
+            return self._on_cmd_one(i, k, v, omega, p, x)
+        if self.have_cmd[k, i].any():            # a slice of rows (the reference): none applied yet
             return "duplicate"
         r = self.rec
         why = None
-        if not self.have_applied[k, i].any():      # (the reference records a slice of rows: none applied)
+        if not self.have_applied[k, i].any():
             r.cmd[k, i, 0] = v
             r.cmd[k, i, 1] = omega
+            r.zeta[k, i] = v                    # v = zeta (the compensator's state at frame k)
+        elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != omega:
+            self.cmd_not_applied += 1
+            why = "cmd not as applied"
+        r.pose_meas[k, i] = p
+        r.xi[k, i] = x
+        self.have_cmd[k, i] = True
+        return why
+
+    def _on_cmd_one(self, i, k, v, omega, p, x):
+        """:meth:`on_cmd` of robot i alone (v, omega floats; p, x lists): the same entries, fewer numpy calls."""
+        if self.have_cmd[k, i]:
+            return "duplicate"
+        r = self.rec
+        why = None
+        if not self.have_applied[k, i]:
+            r.cmd[k, i] = (v, omega)
             r.zeta[k, i] = v                    # v = zeta (the compensator's state at frame k)
         elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != omega:
             self.cmd_not_applied += 1

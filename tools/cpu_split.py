@@ -1,59 +1,103 @@
-"""CPU seconds used by each role during one lockstep run (from /proc/<pid>/stat).
+"""CPU time of each role per lockstep frame, the project beside the floor.
 
-    .venv/bin/python tools/cpu_split.py [--robots 4] [--duration 20]
+    .venv/bin/python tools/cpu_split.py [--robots 4] [--duration 60] [--no-floor] [--json]
 
 Starts a router, the tracker and the agents with the per-role commands, runs one supervisor
-(ring E, one robot displaced) and prints each process's CPU time over the run, per frame.
+(ring: preset E at 4 robots, the ring generator otherwise; one robot displaced) and reads each
+process's CPU time (user + system, from /proc/<pid>/stat) at the supervisor's first and last
+progress line, so only frames count (not start-up, set-up or writing the record): CPU ms per frame
+of every role. Then the same for `tools/floor.py` (the bare message pattern, over its frames).
+Both are measured in the same minutes; on this shared 2-core machine only such pairs compare.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import floor  # noqa: E402
 from formation.launch import LocalFleet  # noqa: E402
 
-TICK = os.sysconf("SC_CLK_TCK")
+cpu_seconds = floor.cpu_seconds
+PROGRESS = re.compile(r"frame (\d+)/(\d+)")
+ROLES = ("router", "tracker", "agent_mean", "agent_max", "supervisor", "total")
 
 
-def cpu_seconds(pid):
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK
+def project(robots, duration, settle=2.0) -> dict:
+    """One lockstep run of the project: ``{"frames_per_s", "cpu_ms_per_frame": {role: ms}}``."""
+    tmp = Path(tempfile.mkdtemp(prefix="cpu-split-"))
+    topology = 'preset = "E"' if robots == 4 else 'generator = "ring"'
+    cfg = tmp / "run.toml"
+    cfg.write_text(f'[experiment]\nduration = {duration}\nfleet = "cpu"\n[topology]\n{topology}\n'
+                   f'[trajectory]\nrobots = {robots}\n[[initial]]\nrobot = 1\noffset = [-0.1, 0.05, 0.0]\n')
+    system = LocalFleet(tmp / "logs", robots, "cpu")
+    marks = []                               # (frame, {name: cpu s}, wall time) at each progress line
+    try:
+        threading.Event().wait(settle)       # every role up and subscribed
+        sup = subprocess.Popen(system.supervisor_argv(cfg, tmp / "out"), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+        procs = {**system.procs, "supervisor": sup}
+        out = []
+        reader = threading.Thread(target=lambda: out.append(sup.stdout.read()), daemon=True)
+        reader.start()
+        for line in sup.stderr:
+            hit = PROGRESS.search(line)
+            if hit:
+                marks.append((int(hit.group(1)), {n: cpu_seconds(p.pid) for n, p in procs.items()},
+                              time.perf_counter()))
+        sup.wait()
+        reader.join(10)
+    finally:
+        system.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
+    if sup.returncode != 0 or len(marks) < 2:
+        return {"error": f"supervisor exit {sup.returncode}, {len(marks)} progress lines (a longer --duration?)"}
+    (k0, a, t0), (k1, b, t1) = marks[0], marks[-1]
+    return {"frames": k1 - k0, "frames_per_s": (k1 - k0) / (t1 - t0),
+            "cpu_ms_per_frame": floor.cpu_per_frame(a, b, k1 - k0), "error": None}
+
+
+def table(rows) -> str:
+    lines = ["| robots | program | frames/s | " + " | ".join(f"{r} ms" for r in ROLES) + " |",
+             "|---:|---|---:|" + "---:|" * len(ROLES)]
+    for m, name, res in rows:
+        cpu = res.get("cpu_ms_per_frame") or {}
+        cells = " | ".join("-" if cpu.get(r) is None else f"{cpu[r]:.2f}" for r in ROLES)
+        fps = res.get("frames_per_s")
+        lines.append(f"| {m} | {name} | {'-' if fps is None else f'{fps:.0f}'} | {cells} |")
+    return "\n".join(lines)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robots", type=int, default=4)
-    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--robots", type=int, nargs="+", default=[4])
+    ap.add_argument("--duration", type=float, default=60.0, help="s of experiment time (30 frames/s)")
+    ap.add_argument("--floor-frames", type=int, default=2000)
+    ap.add_argument("--no-floor", action="store_true")
+    ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="cpu-split-"))
-    cfg = tmp / "run.toml"
-    cfg.write_text(f'[experiment]\nduration = {args.duration}\nfleet = "cpu"\n[topology]\npreset = "E"\n'
-                   f'[trajectory]\nrobots = {args.robots}\n[[initial]]\nrobot = 1\noffset = [-0.1, 0.05, 0.0]\n')
-    system = LocalFleet(tmp / "logs", args.robots, "cpu")
-    try:
-        time.sleep(2.0)
-        before = {name: cpu_seconds(p.pid) for name, p in system.procs.items()}
-        sup = subprocess.Popen(system.supervisor_argv(cfg, tmp / "out"), stdout=subprocess.PIPE, text=True)
-        out, _ = sup.communicate()
-        after = {name: cpu_seconds(p.pid) for name, p in system.procs.items()}
-    finally:
-        system.stop()
-        shutil.rmtree(tmp, ignore_errors=True)
-    frames = round(args.duration * 30)
-    print(next((line for line in out.splitlines() if line.startswith("wall")), ""))
-    print(f"{'process':10s} {'cpu s':>7s} {'ms/frame':>9s}")
-    for name in before:
-        used = after[name] - before[name]
-        print(f"{name:10s} {used:7.2f} {1000 * used / frames:9.2f}")
+    rows = []
+    for m in args.robots:
+        rows.append((m, "formation", project(m, args.duration)))
+        if not args.no_floor:
+            rows.append((m, "floor", floor.measure(m, args.floor_frames, preset="E" if m == 4 else None,
+                                                   generator=None if m == 4 else "ring")))
+    if args.json:
+        print(json.dumps([{"robots": m, "program": n, **r} for m, n, r in rows]))
+    else:
+        print(table(rows))
+    return 1 if any(r.get("error") for _m, _n, r in rows) else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
