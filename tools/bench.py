@@ -7,9 +7,10 @@ and one lockstep `formation run` are measured back to back, and the project's lo
 frames/s is reported **as a ratio to that floor** (this machine is noisy: only ratios measured
 side by side count). Then one realtime `formation run` of the same case: late frames, missing
 commands, pose -> command latency percentiles, and the peak RSS of every process (sampled from
-/proc twice a second). Each case is the default platoon-rectangle with the paper's gains on the
-undirected ring (preset E for 4 robots, generator ring otherwise), one robot displaced.
-Prints a markdown table and writes ``OUT/bench.json``.
+/proc twice a second); and the floor in realtime (`floor.py --realtime`, as many frames at 30 Hz):
+what the bare message pattern itself achieves there. Each case is the default platoon-rectangle
+with the paper's gains on the undirected ring (preset E for 4 robots, generator ring otherwise),
+one robot displaced. Prints a markdown table and writes ``OUT/bench.json``.
 """
 from __future__ import annotations
 
@@ -149,6 +150,11 @@ def main():
                 agents = [v for k, v in peak.items() if k.startswith("agent")]
                 row[mode]["rss_mb"] = {"agent_max": max(agents) if agents else None,
                                        **{k: v for k, v in peak.items() if not k.startswith("agent")}}
+        if not args.no_realtime:
+            frt = floor.measure(m, round(args.duration * 30), preset="E" if m == 4 else None,
+                                generator=None if m == 4 else "ring", realtime=True)
+            row["floor_realtime"] = {k: frt.get(k) for k in ("late_frames", "missing_cmds", "p50_ms", "p99_ms",
+                                                            "error")}
         fps, fl_fps = row.get("lockstep", {}).get("frames_per_s"), row["floor_frames_per_s"]
         row["ratio"] = fps / fl_fps if fps and fl_fps else None
         rows.append(row)
@@ -164,15 +170,18 @@ def _f(x, fmt):
 
 def table(rows):
     lines = ["| robots | floor frames/s | lockstep frames/s | ratio | realtime late frames | missing cmds "
-             "| pose→cmd p50 / p99 ms | RSS MB (max agent / tracker / router / supervisor) |",
-             "|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "| pose→cmd p50 / p99 ms | floor realtime: late / missing / p50 / p99 ms "
+             "| RSS MB (max agent / tracker / router / supervisor) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
-        lk, rt = r.get("lockstep", {}), r.get("realtime", {})
+        lk, rt, frt = r.get("lockstep", {}), r.get("realtime", {}), r.get("floor_realtime") or {}
         rss = rt.get("rss_mb") or {}
         lines.append(
             f"| {r['robots']} | {_f(r['floor_frames_per_s'], '.0f')} | {_f(lk.get('frames_per_s'), '.0f')} "
             f"| {_f(r['ratio'], '.2f')} | {_f(rt.get('late_frames'), 'd')} | {_f(rt.get('missing_cmds'), 'd')} "
             f"| {_f(rt.get('p50_ms'), '.2f')} / {_f(rt.get('p99_ms'), '.2f')} "
+            f"| {_f(frt.get('late_frames'), 'd')} / {_f(frt.get('missing_cmds'), 'd')} / "
+            f"{_f(frt.get('p50_ms'), '.2f')} / {_f(frt.get('p99_ms'), '.2f')} "
             f"| {' / '.join(_f(rss.get(k), '.0f') for k in ('agent_max', 'tracker', 'router', 'supervisor'))} |")
     return "\n".join(lines)
 
