@@ -49,7 +49,7 @@ class RobotBrain:
         self.wheel_speed_max, self.axle = sc.limits
         rd0 = np.broadcast_to(sc.reference.at_rows(0.0, self.rows)[1], (len(robots), 2))
         self.zeta = controller.initial_zeta(rd0)   # (n,) m/s
-        self.est = None                      # pose estimate of the last frame (n, 3)
+        self.est = None                      # pose estimate of the last frame (n, 3); 3 floats on the row path
         self.v = np.zeros(len(robots))       # last command (m/s, rad/s)
         self.omega = np.zeros(len(robots))
         self.pending = None                  # (k, z (n,3), xi (n,4), rdd (n,2)) sensed, not yet acted on
@@ -146,13 +146,15 @@ class RobotBrain:
         after the first frame (dead reckoning through the body model) takes :meth:`sense` itself.
         """
         if not ok and self.est is not None:
+            if isinstance(self.est, list):         # the row path keeps it as 3 floats
+                self.est = np.array([self.est])
             self.sense(k, np.array([p], dtype=float), np.array([ok]))
             k, z, xi, rdd = self.pending
             self.pending = (k, z[0].tolist(), xi[0].tolist(), rdd[0].tolist())
             return self.pending[2]
         sc = self.sc
         x, y, th = float(p[0]), float(p[1]), float(p[2])
-        self.est = np.array([[x, y, th]])
+        self.est = [x, y, th]                      # the pose estimate (an array only when dead reckoning needs it)
         (cx, cy), (rdx, rdy), cdd = sc.reference.path.at_floats(k * sc.dt)   # at_rows: offsets + c
         ex, ey, edx, edy = controller.error_terms(x, y, th, float(self.zeta[0]), self._offset[0] + cx,
                                                   self._offset[1] + cy, rdx, rdy)

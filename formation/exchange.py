@@ -330,6 +330,7 @@ class WireDelivery:
         self.holds = holds
         self.edge_of = {int(j): e for e, j in enumerate(table.senders)}
         n = len(table.senders)
+        self.taken = table.used.tolist()     # table.used as Python ints (read per message)
         self.buf = [{} for _ in range(n)]
         self.link_msgs = [0] * n
         self.link_bytes = [0] * n
@@ -346,7 +347,7 @@ class WireDelivery:
         if xi is None and not self.holds:
             return "unexpected hold"     # only the event trigger in lockstep sends hold markers
         t = self.table
-        if k <= t.used[e] or k in self.buf[e]:
+        if k <= self.taken[e] or k in self.buf[e]:
             return "stale"
         if k > newest_k + t.delay_frames + t.share_every + HORIZON:
             return "future"
@@ -358,7 +359,7 @@ class WireDelivery:
     def seen(self, j, k) -> bool:
         """Whether neighbour j's message of frame k was already taken or is buffered (a repeat)."""
         e = self.edge_of.get(j)
-        return e is not None and (k <= self.table.used[e] or k in self.buf[e])
+        return e is not None and (k <= self.taken[e] or k in self.buf[e])
 
     def _count(self, e, hold, size, sign):
         if hold:
@@ -369,9 +370,12 @@ class WireDelivery:
             self.link_bytes[e] += sign * size
 
     def _take(self, e, s):
-        x, size = self.buf[e].pop(s)
-        for old in [f for f in self.buf[e] if f < s]:
-            del self.buf[e][old]
+        buf = self.buf[e]
+        x, size = buf.pop(s)
+        if buf:
+            for old in [f for f in buf if f < s]:
+                del buf[old]
+        self.taken[e] = s
         if x is None:                        # hold marker: j published nothing at s, keep what is held
             self.table.used[e] = s
             if not self.realtime:
@@ -391,7 +395,7 @@ class WireDelivery:
         s = wanted_frame(k, t.share_every, t.delay_frames)
         if s < 0:
             return []
-        return [e for e in range(len(self.buf)) if t.used[e] < s and s not in self.buf[e]]
+        return [e for e, taken in enumerate(self.taken) if taken < s and s not in self.buf[e]]
 
     def take_wanted(self, k):
         """Lockstep: take frame k's wanted message on every edge if all are in; returns whether ready."""
@@ -399,9 +403,11 @@ class WireDelivery:
         s = wanted_frame(k, t.share_every, t.delay_frames)
         if s < 0:
             return True
-        need = [e for e in range(len(self.buf)) if t.used[e] < s]
-        if any(s not in self.buf[e] for e in need):
-            return False
+        need = [e for e, taken in enumerate(self.taken) if taken < s]
+        buf = self.buf
+        for e in need:
+            if s not in buf[e]:
+                return False
         for e in need:
             self._take(e, s)
         return True
