@@ -62,12 +62,19 @@ def _in_neighbours(m, preset, generator):
 
 
 def _session(endpoint, mode="client"):
+    """A session on ``endpoint``: the router listens there, a client connects. A ``"peer"`` (``--p2p``
+    agents) connects to the router too, listens on a port of its own and learns the other peers from
+    the router's gossip, so messages between peers take direct links."""
     import zenoh
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     key = "listen/endpoints" if mode == "router" else "connect/endpoints"
     conf.insert_json5(key, json.dumps([endpoint]))
+    if mode == "peer":
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+        conf.insert_json5("scouting/gossip/enabled", "true")
+        conf.insert_json5("scouting/gossip/autoconnect", json.dumps({"peer": ["router", "peer"]}))
     return zenoh.open(conf)
 
 
@@ -108,7 +115,7 @@ def role_agent(a):
     i = a.id
     nbrs = _in_neighbours(a.robots, a.preset, a.generator)[i]
     sz = _sizes(a.robots)
-    s = _session(a.endpoint)
+    s = _session(a.endpoint, "peer" if a.p2p else "client")
     err_pub = s.declare_publisher(f"formation/{FLEET}/robot/{i + 1}/error")
     cmd_pub = s.declare_publisher(f"formation/{FLEET}/robot/{i + 1}/cmd")
     lock = threading.Lock()
@@ -289,7 +296,8 @@ def cpu_per_frame(before, after, frames) -> dict:
     return out
 
 
-def measure(robots, frames=600, preset=None, generator="ring", direct=False, realtime=False, rate=30.0) -> dict:
+def measure(robots, frames=600, preset=None, generator="ring", direct=False, realtime=False, rate=30.0,
+            p2p=False) -> dict:
     """Run the floor once; returns ``{"robots", "frames", "wall_s", "frames_per_s", "cpu_ms_per_frame",
     "error"}`` (and with ``realtime`` the late frames, missing commands and latency percentiles).
 
@@ -301,7 +309,8 @@ def measure(robots, frames=600, preset=None, generator="ring", direct=False, rea
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     base = [sys.executable, os.path.abspath(__file__), "role", "--endpoint", endpoint, "--robots", str(robots),
             "--frames", str(frames)] + (["--preset", preset] if preset else ["--generator", generator]) + (
-            ["--direct"] if direct else []) + (["--realtime", "--rate", str(rate)] if realtime else [])
+            ["--direct"] if direct else []) + (["--realtime", "--rate", str(rate)] if realtime else []) + (
+            ["--p2p"] if p2p else [])
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     procs = [subprocess.Popen(base + ["--name", "router"], env=env, stdin=subprocess.DEVNULL)]
     t_end = time.monotonic() + START_TIMEOUT
@@ -367,6 +376,9 @@ def main(argv=None):
         p.add_argument("--direct", action="store_true",
                        help="callbacks on Zenoh's network thread (indirect=False), not zenoh-python's own thread")
         p.add_argument("--realtime", action="store_true", help="frames on the wall clock (see above)")
+        p.add_argument("--p2p", action="store_true",
+                       help="agents as Zenoh peers with direct links between them (the router for discovery, "
+                            "the tracker and the supervisor)")
         p.add_argument("--rate", type=float, default=30.0, help="realtime frame rate, Hz")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
@@ -378,7 +390,7 @@ def main(argv=None):
         {"router": role_router, "tracker": role_tracker, "agent": role_agent,
          "supervisor": role_supervisor}[a.name](a)
         return 0
-    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct, a.realtime, a.rate)
+    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct, a.realtime, a.rate, a.p2p)
     if a.json:
         print(json.dumps(res))
     elif res.get("error"):
