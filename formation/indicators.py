@@ -45,6 +45,8 @@ def pair_distances(pos):
 
 #: a reference whose positions relative to robot 1 move by at most this (m) over the run is rigid.
 RIGID_TOLERANCE = 1e-13
+#: values per block of frames of the rigidity check (bounds its temporaries: 8 MB).
+RIGID_BLOCK_ELEMENTS = 1 << 20
 
 
 def _rigid_distances(ref_pos):
@@ -52,11 +54,19 @@ def _rigid_distances(ref_pos):
 
     Every kind in :mod:`formation.trajectory` is ``c(t) + d_i``, so ``r_i - r_1`` is the same in
     every frame up to rounding (a few 1e-16 m); then ``|r_i - r_j|`` is constant and need not be
-    recomputed for every frame. The check is ``O(l m)``.
+    recomputed for every frame. The check is ``O(l m)``, over blocks of frames.
     """
-    rel = ref_pos - ref_pos[:, :1, :]
-    if not np.all(np.abs(rel - rel[:1]) <= RIGID_TOLERANCE):
-        return None
+    l, m = ref_pos.shape[:2]
+    rel0 = ref_pos[0] - ref_pos[0, :1]
+    # in blocks of frames (about RIGID_BLOCK_ELEMENTS values each), so a large record is not
+    # copied three times over (1000 robots x 10,000 frames: 160 MB per temporary)
+    step = max(1, RIGID_BLOCK_ELEMENTS // max(1, 2 * m))
+    for a in range(0, l, step):
+        rel = ref_pos[a:a + step] - ref_pos[a:a + step, :1, :]
+        np.subtract(rel, rel0, out=rel)
+        np.abs(rel, out=rel)
+        if not np.all(rel <= RIGID_TOLERANCE):
+            return None
     return pair_distances(ref_pos[:1])[0]
 
 

@@ -149,6 +149,15 @@ class Reference:
         c, cd, cdd = self.path.at(t)
         return self.offsets[rows] + c, cd[None, :], cdd[None, :]
 
+    def positions(self, times, out=None) -> np.ndarray:
+        """``r`` of every robot at each of ``times`` (s): ``(len(times), m, 2)``, written into ``out``
+        when given. The same floats as ``at_rows(t, slice(None))[0]`` per time (``d_i + c(t)``),
+        with one array operation for all of them instead of one per time."""
+        c = np.array([self.path.at(t)[0] for t in times], dtype=float).reshape(-1, 1, 2)
+        if out is None:
+            out = np.empty((c.shape[0], self.robots, 2))
+        return np.add(self.offsets, c, out=out)
+
     def pose0(self) -> np.ndarray:
         """Reference poses ``(m, 3)`` at t = 0, heading along r'(0)."""
         r, rd, _ = self.at(0.0)

@@ -37,8 +37,7 @@ class Recorder:
         l, m = sc.frames, sc.m
         self.rec = Record.empty(l, m)
         self.rec.t[:] = np.arange(l) * sc.dt
-        for k in range(l):
-            self.rec.ref[k] = sc.reference.at_rows(k * sc.dt, slice(None))[0]
+        sc.reference.positions([k * sc.dt for k in range(l)], out=self.rec.ref)
         self.have_truth = np.zeros(l, bool)
         self.have_cmd = np.zeros((l, m), bool)
         self.have_applied = np.zeros((l, m), bool)
