@@ -27,8 +27,8 @@ def cmd_reference(args):
     from . import config, reference, report, results
     cfg = config.load(args.config)
     results.prepare_out(args.out)
-    summary, rec = reference.run(cfg, progress=_progress("reference"))
-    results.write_all(args.out, rec, summary, figures=not args.no_figures, mcap=args.mcap)
+    summary, rec = reference.run(cfg, progress=_progress("reference"), out_dir=args.out)
+    results.write_all(args.out, rec, summary, figures=not args.no_figures, mcap=args.mcap, npz=False)
     report.print_indicators(summary)
     print(f"simulated {summary['frames']} frames x {summary['robots']} robots in {summary['wall_time_s']:.3f} s; "
           f"wrote {args.out}/summary.json")

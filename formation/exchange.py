@@ -220,25 +220,39 @@ class InProcessDelivery:
     Counts what the distributed runtime counts: messages and payload bytes published, and
     per edge the messages and bytes delivered by the wanted frames (not lost), the published
     messages of the wanted frames that the emulated loss dropped (``lost_msgs``, as the agents
-    count them); hold markers (event trigger, lockstep) apart.
+    count them); hold markers (event trigger, lockstep) apart. A wanted frame that every robot
+    published and that reached every edge (the default exchange, every frame) is counted once
+    for all edges (``link_msgs``/``link_bytes`` add it up when read) instead of edge by edge.
     """
 
     def __init__(self, table: NeighbourErrors, holds=False):
         self.table = table
         self.holds = holds
-        self.history = {}
+        self.history = {}                            # frame -> (xi (m, 4), pub (m,), all published)
         self.last = -1
         self.published_msgs = 0
         self.published_bytes = 0
         self.lost_msgs = 0
         n = len(table.receivers)
-        self.link_msgs = np.zeros(n, np.int64)
-        self.link_bytes = np.zeros(n, np.int64)
+        self._link_msgs = np.zeros(n, np.int64)
+        self._link_bytes = np.zeros(n, np.int64)
+        self._whole_msgs = 0                         # wanted frames delivered on every edge
+        self._whole_bytes = 0                        # their payload bytes (per edge)
         self.hold_msgs = 0
         self.hold_bytes = 0
         self.link_hold_msgs = np.zeros(n, np.int64)
         self.link_hold_bytes = np.zeros(n, np.int64)
         self._sizes = {}                             # frame -> error message size (bytes)
+
+    @property
+    def link_msgs(self) -> np.ndarray:
+        """Error messages delivered per edge ``(E,)``."""
+        return self._link_msgs + self._whole_msgs
+
+    @property
+    def link_bytes(self) -> np.ndarray:
+        """Payload bytes delivered per edge ``(E,)``."""
+        return self._link_bytes + self._whole_bytes
 
     def _size(self, k):
         size = self._sizes.get(k)
@@ -250,28 +264,40 @@ class InProcessDelivery:
         """Publish the rows ``pub`` ``(m,)`` of every robot's ``xi`` ``(m, 4)`` at frame k (the others
         send a hold marker when ``holds``), then take what is wanted at frame k."""
         t = self.table
-        n_pub = int(pub.sum())
+        n_pub = int(np.count_nonzero(pub))
+        every = n_pub == len(pub)
         if n_pub:
-            self.history[k] = (xi, pub)
+            self.history[k] = (xi, pub, every)
             self.published_msgs += n_pub
             self.published_bytes += n_pub * self._size(k)
-        if self.holds and n_pub < len(pub):
-            self.history.setdefault(k, (xi, pub))
+        if self.holds and not every:
+            self.history.setdefault(k, (xi, pub, every))
             self.hold_msgs += len(pub) - n_pub
             self.hold_bytes += (len(pub) - n_pub) * wire.hold_size(RUN_ID_TEMPLATE, k)
         s = wanted_frame(k, t.share_every, t.delay_frames)
         if s >= 0 and s != self.last and s in self.history:
             self.last = s
-            sent, sent_pub = self.history[s]
-            on_edge = sent_pub[t.senders]
-            arrive = t.take(slice(None), s, sent[t.senders], on_edge)
-            self.lost_msgs += int((on_edge & ~arrive).sum())
-            self.link_msgs += arrive
-            self.link_bytes += arrive * self._size(s)
-            if self.holds:
-                marked = ~on_edge
-                self.link_hold_msgs += marked
-                self.link_hold_bytes += marked * wire.hold_size(RUN_ID_TEMPLATE, s)
+            sent, sent_pub, sent_every = self.history[s]
+            values = sent.take(t.senders, axis=0)
+            if sent_every:                           # every sender published at s: no hold markers
+                arrive = t.take(slice(None), s, values)
+                if arrive.all():
+                    self._whole_msgs += 1
+                    self._whole_bytes += self._size(s)
+                else:
+                    self.lost_msgs += len(arrive) - int(np.count_nonzero(arrive))
+                    self._link_msgs += arrive
+                    self._link_bytes += arrive * self._size(s)
+            else:
+                on_edge = sent_pub[t.senders]
+                arrive = t.take(slice(None), s, values, on_edge)
+                self.lost_msgs += int((on_edge & ~arrive).sum())
+                self._link_msgs += arrive
+                self._link_bytes += arrive * self._size(s)
+                if self.holds:
+                    marked = ~on_edge
+                    self.link_hold_msgs += marked
+                    self.link_hold_bytes += marked * wire.hold_size(RUN_ID_TEMPLATE, s)
             for old in [f for f in self.history if f < s]:
                 del self.history[old]
                 self._sizes.pop(old, None)

@@ -10,20 +10,37 @@ from __future__ import annotations
 
 import time
 
+from formation.supervisor.recorder import Recorder
+
 from . import results, scenario, simulation
 from .sweep import run_dirs
 
 
-def run(cfg, progress=None):
-    """One resolved configuration: ``(summary, record)``. ``progress(k, l)`` now and then."""
+def run(cfg, progress=None, out_dir=None):
+    """One resolved configuration: ``(summary, record)``. ``progress(k, l)`` now and then.
+
+    ``out_dir``: also write ``out_dir/record.npz`` while the loop runs
+    (:class:`formation.results.RecordStream`, finished before this returns); then
+    :func:`formation.results.write_all` is called with ``npz=False``.
+    """
     t_all = time.perf_counter()
     sc = scenario.build(cfg)
     t0 = time.perf_counter()
-    recorder = simulation.run(sc, progress=progress)
-    wall = time.perf_counter() - t0
-    summary = recorder.summary(mode="reference", wall_time_s=wall,
-                               frames_per_s=sc.frames / wall if wall > 0 else None,
-                               total_time_s=time.perf_counter() - t_all)
+    recorder = Recorder(sc)
+    stream = results.RecordStream(out_dir, recorder.rec) if out_dir is not None else None
+    try:
+        simulation.run(sc, progress=progress, recorder=recorder,
+                       on_frames=stream.frames_done if stream is not None else None)
+        wall = time.perf_counter() - t0
+        summary = recorder.summary(mode="reference", wall_time_s=wall,
+                                   frames_per_s=sc.frames / wall if wall > 0 else None,
+                                   total_time_s=time.perf_counter() - t_all)
+    except BaseException:
+        if stream is not None:
+            stream.abort()
+        raise
+    if stream is not None:
+        stream.close()                  # the last block was written beside the summary's P_form
     return summary, recorder.rec
 
 
@@ -38,8 +55,8 @@ def run_sweep(specs, out_dir, progress=None, figures=True, mcap=False):
         if progress is not None:
             progress(n, spec.name, 0, scenario.frame_count(spec.cfg))
         hook = (lambda k, l, _n=n, _s=spec: progress(_n, _s.name, k + 1, l)) if progress is not None else None
-        summary, rec = run(spec.cfg, progress=hook)
-        results.write_all(d, rec, summary, figures=figures, mcap=mcap)
+        summary, rec = run(spec.cfg, progress=hook, out_dir=d)
+        results.write_all(d, rec, summary, figures=figures, mcap=mcap, npz=False)
         summaries.append(summary)
         if progress is not None:
             progress(n + 1, spec.name)

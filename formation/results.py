@@ -14,11 +14,14 @@ from __future__ import annotations
 import csv
 import json
 import os
+import queue
+import threading
 
 import numpy as np
 
 from . import indicators, topology
 from .config import ConfigError
+from .npz_stream import NpzStream
 from .record import Record
 from .scenario import Scenario, topology_label
 
@@ -213,9 +216,69 @@ def write_summary(out_dir, summary: dict):
     os.replace(tmp, os.path.join(out_dir, "summary.json"))
 
 
-def write_record(out_dir, rec: Record):
+#: frames per block that :class:`RecordStream` hands to its writer thread (1000 robots: 60 MB).
+STREAM_BLOCK_FRAMES = 500
+
+
+class RecordStream:
+    """``OUT/record.npz`` of a run written while the run goes on, on a thread of its own.
+
+    The file is :func:`write_record`'s (:mod:`formation.npz_stream`: numpy.savez's bytes), built
+    from ``rec``'s arrays in place: :meth:`frames_done` ``(n)`` says frames ``0..n-1`` are final
+    (none of their values changes any more), and every ``block`` frames the writer thread copies
+    them to the file (``os.pwrite``, which releases the GIL) while the loop computes the next
+    ones; the last frames go as soon as they are final. :meth:`close` waits for the writer and
+    finishes the file (zip headers and directory); :meth:`abort` drops it.
+    """
+
+    def __init__(self, out_dir, rec: Record, block=STREAM_BLOCK_FRAMES):
+        os.makedirs(out_dir, exist_ok=True)
+        self.npz = NpzStream(os.path.join(out_dir, "record.npz"), {k: getattr(rec, k) for k in RECORD_ARRAYS})
+        self.block = max(1, int(block))
+        self.queued = 0
+        self.error = None
+        self._todo = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, name="record.npz writer", daemon=True)
+        self._thread.start()
+
+    def frames_done(self, n):
+        """Frames ``0..n-1`` of the record are final."""
+        if n - self.queued >= self.block or (n >= self.npz.rows and n > self.queued):
+            self.queued = n
+            self._todo.put(n)
+
+    def _work(self):
+        while (n := self._todo.get()) is not None:
+            if self.error is None:
+                try:
+                    self.npz.write_rows(n)
+                except BaseException as exc:       # handed to close()
+                    self.error = exc
+
+    def _stop(self):
+        self._todo.put(None)
+        self._thread.join()
+
+    def close(self):
+        """Every frame is final: write what is left, the zip headers and directory; record.npz is there."""
+        self._stop()
+        if self.error is not None:
+            self.npz.abort()
+            raise self.error
+        self.npz.close()
+
+    def abort(self):
+        """The run failed: stop the writer and remove the unfinished file."""
+        self._stop()
+        self.npz.abort()
+
+
+def write_record(out_dir, rec: Record, npz=True):
+    """``record.npz`` (unless ``npz`` is False: already written by a :class:`RecordStream`) and, for
+    small runs, ``frames.csv``."""
     os.makedirs(out_dir, exist_ok=True)
-    np.savez(os.path.join(out_dir, "record.npz"), **{k: getattr(rec, k) for k in RECORD_ARRAYS})
+    if npz:
+        np.savez(os.path.join(out_dir, "record.npz"), **{k: getattr(rec, k) for k in RECORD_ARRAYS})
     l, m = rec.valid.shape
     if l * m > CSV_MAX_ROWS:
         return
@@ -270,9 +333,10 @@ def write_figures(out_dir, rec: Record, title=""):
     plt.close(fig)
 
 
-def write_all(out_dir, rec: Record, summary: dict, figures=True, mcap=False):
-    """record.npz (and frames.csv), the figures, run.mcap when ``mcap``, and summary.json last."""
-    write_record(out_dir, rec)
+def write_all(out_dir, rec: Record, summary: dict, figures=True, mcap=False, npz=True):
+    """record.npz (and frames.csv), the figures, run.mcap when ``mcap``, and summary.json last.
+    ``npz`` False: record.npz is already written (streamed during the run, :class:`RecordStream`)."""
+    write_record(out_dir, rec, npz=npz)
     if figures:
         write_figures(out_dir, rec, summary["config"]["experiment"]["name"])
     if mcap:

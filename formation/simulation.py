@@ -34,12 +34,17 @@ from .record import Record
 from .scenario import Scenario
 
 
-def run(sc: Scenario, progress=None) -> Recorder:
-    """Run the loop for ``sc.frames`` frames; returns the recorder. ``progress(k, l)`` now and then."""
+def run(sc: Scenario, progress=None, recorder: Recorder | None = None, on_frames=None) -> Recorder:
+    """Run the loop for ``sc.frames`` frames; returns the recorder. ``progress(k, l)`` now and then.
+
+    ``recorder``: the :class:`Recorder` to fill (None: a new one). ``on_frames(n)`` after every
+    frame: frames ``0..n-1`` of the record are final (:class:`formation.results.RecordStream`).
+    """
     lab = Lab(sc)
     brain = RobotBrain(sc, range(sc.m))
     delivery = InProcessDelivery(brain.neighbours, holds=brain.sharing.holds(sc.cfg["experiment"]["mode"] == "lockstep"))
-    recorder = Recorder(sc)
+    if recorder is None:
+        recorder = Recorder(sc)
     l = sc.frames
     tick = time.monotonic()
     for k in range(l):
@@ -50,6 +55,8 @@ def run(sc: Scenario, progress=None) -> Recorder:
         _, z_used, xi, v, omega = brain.act()
         recorder.on_cmd(brain.rows, k, v, omega, z_used, xi)
         lab.step(v, omega)
+        if on_frames is not None:
+            on_frames(k + 1)
         if progress is not None and time.monotonic() - tick > 1.0:
             tick = time.monotonic()
             progress(k, l)
