@@ -225,16 +225,16 @@ class RecordStream:
 
     The file is :func:`write_record`'s (:mod:`formation.npz_stream`: numpy.savez's bytes), built
     from ``rec``'s arrays in place: :meth:`frames_done` ``(n)`` says frames ``0..n-1`` are final
-    (none of their values changes any more), and every ``block`` frames the writer thread copies
-    them to the file (``os.pwrite``, which releases the GIL) while the loop computes the next
-    ones; the last frames go as soon as they are final. :meth:`close` waits for the writer and
-    finishes the file (zip headers and directory); :meth:`abort` drops it.
+    (none of their values changes any more), and every ``block`` frames (None: STREAM_BLOCK_FRAMES)
+    the writer thread copies them to the file (``os.pwrite``, which releases the GIL) while the
+    loop computes the next ones; the last frames go as soon as they are final. :meth:`close` waits
+    for the writer and finishes the file (zip headers and directory); :meth:`abort` drops it.
     """
 
-    def __init__(self, out_dir, rec: Record, block=STREAM_BLOCK_FRAMES):
+    def __init__(self, out_dir, rec: Record, block=None):
         os.makedirs(out_dir, exist_ok=True)
         self.npz = NpzStream(os.path.join(out_dir, "record.npz"), {k: getattr(rec, k) for k in RECORD_ARRAYS})
-        self.block = max(1, int(block))
+        self.block = max(1, int(STREAM_BLOCK_FRAMES if block is None else block))
         self.queued = 0
         self.error = None
         self._todo = queue.SimpleQueue()
