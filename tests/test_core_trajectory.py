@@ -78,6 +78,21 @@ def test_fleet_reference_is_centre_plus_rigid_offsets(kind):
             np.testing.assert_array_equal(rdd[i - 1], cdd)
 
 
+@pytest.mark.parametrize("kind", sorted(PATHS))
+def test_positions_over_many_times_are_the_per_time_floats(kind):
+    """Reference.positions (the recorder's references of a whole run, one array operation) gives
+    the same bits as at_rows at each frame time, as the robot brain computes them."""
+    ref = Reference(PATHS[kind], 7, 0.1)
+    dt = 1 / 30.0
+    times = [k * dt for k in range(2000)]                  # several laps and segment joins
+    out = np.full((len(times), 7, 2), np.nan)
+    got = ref.positions(times, out=out)
+    assert got is out
+    want = np.array([ref.at_rows(t, slice(None))[0] for t in times])
+    assert np.array_equal(got, want)
+    assert ref.positions([]).shape == (0, 7, 2)
+
+
 def test_formation_offsets_values():
     # m = 4, spacing 0.1: d = (1.5, 0.5, -0.5, -1.5) * 0.1; robot 1 right-most
     np.testing.assert_allclose(formation_offsets(4, 0.1), [[0.15, 0], [0.05, 0], [-0.05, 0], [-0.15, 0]], atol=1e-15)
