@@ -5,6 +5,7 @@ Leading axis is the frame k = 0..l-1, second the robot. Written to ``record.npz`
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,8 +35,87 @@ class Record:
     link_hold_bytes: np.ndarray | None = None
 
     @classmethod
+    def unfilled(cls, l, m):
+        """A record of l frames and m robots whose arrays are allocated and not yet written (their
+        memory is not touched: :meth:`fill_unset` or :class:`FillAhead` give them their values)."""
+        return cls(**{name: np.empty((l, *shape(m)), dtype) for name, (shape, dtype, _v) in ARRAYS.items()})
+
+    @classmethod
     def empty(cls, l, m):
-        return cls(t=np.zeros(l), pose_true=np.full((l, m, 3), np.nan), pose_meas=np.full((l, m, 3), np.nan),
-                   valid=np.zeros((l, m), bool), ref=np.full((l, m, 2), np.nan),
-                   xi=np.full((l, m, 4), np.nan), cmd=np.full((l, m, 2), np.nan),
-                   zeta=np.full((l, m), np.nan))
+        """A record with nothing recorded: NaN everywhere, ``valid`` False, ``t`` 0."""
+        rec = cls.unfilled(l, m)
+        rec.fill_unset(0, l)
+        return rec
+
+    def fill_unset(self, a, b, names=None):
+        """Frames ``[a, b)`` of the arrays ``names`` (None: all) to their unrecorded values."""
+        for name in ARRAYS if names is None else names:
+            getattr(self, name)[a:b] = ARRAYS[name][2]
+
+
+#: the per-frame arrays of a Record: name -> (shape after the frame axis, from m; dtype; unrecorded value)
+ARRAYS = {
+    "t": (lambda m: (), float, 0.0),
+    "pose_true": (lambda m: (m, 3), float, np.nan),
+    "pose_meas": (lambda m: (m, 3), float, np.nan),
+    "valid": (lambda m: (m,), bool, False),
+    "ref": (lambda m: (m, 2), float, np.nan),
+    "xi": (lambda m: (m, 4), float, np.nan),
+    "cmd": (lambda m: (m, 2), float, np.nan),
+    "zeta": (lambda m: (m,), float, np.nan),
+}
+
+#: frames per block that :class:`FillAhead` fills (1000 robots: about 26 MB).
+FILL_BLOCK_FRAMES = 250
+
+
+class FillAhead:
+    """Gives an :meth:`Record.unfilled` record its unrecorded values (:meth:`Record.fill_unset`)
+    block of frames by block of frames on a thread of its own, ahead of the loop that records.
+
+    A large record is mostly the cost of touching fresh memory the first time (1000 robots x
+    10,000 frames: 1.2 GB); done here, it runs beside the loop instead of before it. The loop calls
+    :meth:`wait` ``(k)`` before it writes frame k; ``names`` are the arrays to fill (the others are
+    written whole before the loop). :meth:`stop` ends the thread early (a failed run).
+    """
+
+    def __init__(self, rec: Record, names, block=None):
+        self.rec = rec
+        self.names = tuple(names)
+        self.frames = rec.valid.shape[0]
+        self.block = max(1, int(FILL_BLOCK_FRAMES if block is None else block))
+        self.filled = 0                     # frames 0..filled-1 have their values
+        self._cond = threading.Condition()
+        self._stopped = False
+        self.error = None
+        self._thread = threading.Thread(target=self._work, name="record fill", daemon=True)
+        self._thread.start()
+
+    def _work(self):
+        try:
+            for a in range(0, self.frames, self.block):
+                if self._stopped:
+                    return
+                b = min(a + self.block, self.frames)
+                self.rec.fill_unset(a, b, self.names)
+                with self._cond:
+                    self.filled = b
+                    self._cond.notify_all()
+        except BaseException as exc:        # handed to wait()
+            with self._cond:
+                self.error = exc
+                self._cond.notify_all()
+
+    def wait(self, k):
+        """Return once frame k has its values (at once for k past the last frame)."""
+        if k < self.filled or k >= self.frames:
+            return
+        with self._cond:
+            while self.filled <= k and self.error is None:
+                self._cond.wait()
+        if self.error is not None:
+            raise self.error
+
+    def stop(self):
+        self._stopped = True
+        self._thread.join()

@@ -13,6 +13,8 @@ import time
 from formation.supervisor.recorder import Recorder
 
 from . import results, scenario, simulation
+from .record import FillAhead, Record
+from .results import RECORD_ARRAYS
 from .sweep import run_dirs
 
 
@@ -21,27 +23,42 @@ def run(cfg, progress=None, out_dir=None):
 
     ``out_dir``: also write ``out_dir/record.npz`` while the loop runs
     (:class:`formation.results.RecordStream`, finished before this returns); then
-    :func:`formation.results.write_all` is called with ``npz=False``.
+    :func:`formation.results.write_all` is called with ``npz=False``. The record's start values
+    (NaN, as :meth:`formation.record.Record.empty`) are filled in ahead of the loop by a thread
+    (:class:`formation.record.FillAhead`), the record itself written while the loop goes.
     """
     t_all = time.perf_counter()
     sc = scenario.build(cfg)
     t0 = time.perf_counter()
-    recorder = Recorder(sc)
-    stream = results.RecordStream(out_dir, recorder.rec) if out_dir is not None else None
+    rec = Record.unfilled(sc.frames, sc.m)
+    # the loop writes every entry of every frame; its NaN/False start values go in ahead of it
+    ahead = FillAhead(rec, [name for name in RECORD_ARRAYS if name not in ("t", "ref")])
+    stream = None
     try:
-        simulation.run(sc, progress=progress, recorder=recorder,
-                       on_frames=stream.frames_done if stream is not None else None)
+        recorder = Recorder(sc, rec)                 # writes t and ref
+        if out_dir is not None:
+            stream = results.RecordStream(out_dir, rec)
+
+        def on_frames(n):                            # frames 0..n-1 are final; frame n comes next
+            ahead.wait(n)
+            if stream is not None:
+                stream.frames_done(n)
+
+        ahead.wait(0)
+        simulation.run(sc, progress=progress, recorder=recorder, on_frames=on_frames)
         wall = time.perf_counter() - t0
         summary = recorder.summary(mode="reference", wall_time_s=wall,
                                    frames_per_s=sc.frames / wall if wall > 0 else None,
                                    total_time_s=time.perf_counter() - t_all)
     except BaseException:
+        ahead.stop()
         if stream is not None:
             stream.abort()
         raise
+    ahead.stop()
     if stream is not None:
         stream.close()                  # the last block was written beside the summary's P_form
-    return summary, recorder.rec
+    return summary, rec
 
 
 def run_sweep(specs, out_dir, progress=None, figures=True, mcap=False):

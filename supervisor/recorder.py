@@ -30,12 +30,17 @@ def percentiles(samples) -> dict | None:
 class Recorder:
     """The :class:`~formation.record.Record` of one run, filled as truth and commands arrive."""
 
-    def __init__(self, sc: Scenario):
+    def __init__(self, sc: Scenario, rec: Record | None = None):
+        """``rec``: the record to fill, of ``sc.frames`` frames and ``sc.m`` robots, its ``t`` and
+        ``ref`` written here (``formation reference`` hands one that a thread fills ahead of its loop,
+        :class:`formation.record.FillAhead`); None: :meth:`Record.empty`."""
         self.sc = sc
         #: with arena.source = "ros2" there is no truth: pose_true stays NaN, frames count by command
         self.truth = sc.cfg["arena"]["source"] == "sim"
         l, m = sc.frames, sc.m
-        self.rec = Record.empty(l, m)
+        if rec is not None and rec.valid.shape != (l, m):
+            raise ValueError(f"recorder: a record of {rec.valid.shape} frames x robots, the run has {(l, m)}")
+        self.rec = Record.empty(l, m) if rec is None else rec
         self.rec.t[:] = np.arange(l) * sc.dt
         sc.reference.positions([k * sc.dt for k in range(l)], out=self.rec.ref)
         self.have_truth = np.zeros(l, bool)
