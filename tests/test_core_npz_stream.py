@@ -1,5 +1,6 @@
 """record.npz written while the run goes on (formation.npz_stream, results.RecordStream): the same
-file numpy.savez writes, byte for byte, and the same record and summary as the loop without it."""
+file numpy.savez writes, byte for byte, and the same record and summary as the loop without it; the
+record's start values filled in ahead of the loop (record.FillAhead) are Record.empty's."""
 from __future__ import annotations
 
 import os
@@ -116,3 +117,32 @@ def test_stream_aborted_on_failure(tmp_path, write_toml, monkeypatch):
     with pytest.raises(RuntimeError, match="loop failed"):
         reference.run(cfg, out_dir=str(tmp_path / "out"))
     assert os.listdir(tmp_path / "out") == []             # no record.npz, no record.npz.tmp
+
+
+def test_fill_ahead_gives_the_empty_record_and_waits_for_it():
+    from formation.record import FillAhead
+    l, m = 1003, 3
+    rec = Record.unfilled(l, m)
+    rec.t[:] = 1.5                                  # written before the loop: not filled
+    ahead = FillAhead(rec, [n for n in results.RECORD_ARRAYS if n != "t"], block=10)
+    for k in (0, 9, 10, 500, l - 1):
+        ahead.wait(k)
+        assert ahead.filled > k
+        assert np.isnan(rec.xi[k]).all() and not rec.valid[k].any()
+    ahead.wait(l)                                   # past the last frame: at once
+    ahead.stop()
+    empty = Record.empty(l, m)
+    for name in results.RECORD_ARRAYS:
+        if name != "t":
+            np.testing.assert_array_equal(getattr(rec, name), getattr(empty, name))
+            assert getattr(rec, name).dtype == getattr(empty, name).dtype
+    assert (rec.t == 1.5).all()
+
+
+def test_fill_ahead_error_reaches_the_loop():
+    from formation.record import FillAhead
+    rec = Record.unfilled(40, 2)
+    ahead = FillAhead(rec, ["xi", "no_such_array"], block=10)
+    with pytest.raises(KeyError):
+        ahead.wait(5)
+    ahead.stop()
