@@ -30,3 +30,27 @@ def test_bench_reports_lockstep_against_the_floor_and_realtime(tmp_path):
     assert rt["frames"] == 60 and rt["late_frames"] is not None and rt["p99_ms"] > 0
     assert {"tracker", "router", "supervisor"} <= set(rt["rss_mb"]) and rt["rss_mb"]["agent_max"] > 10
     assert "| 4 |" in p.stdout
+
+
+def test_reference_split_runs_both_ways_to_the_same_record(tmp_path):
+    """tools/reference_split.py on a small case, with the record written during the loop and at the
+    end: the same P_form and the same record.npz bytes, as `formation reference` writes them."""
+    outs = {}
+    for mode in ("during", "at-end"):
+        out = tmp_path / mode
+        p = subprocess.run([sys.executable, str(ROOT / "tools" / "reference_split.py"), "--config",
+                            str(ROOT / "experiments" / "bench" / "reference-4.toml"), "--out", str(out)]
+                           + (["--at-end"] if mode == "at-end" else []),
+                           capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert p.returncode == 0, p.stderr
+        assert "  loop " in p.stdout and "peak RSS" in p.stdout
+        outs[mode] = (out, [ln for ln in p.stdout.splitlines() if ln.startswith("P_form")][0].split(";")[0])
+    assert outs["during"][1] == outs["at-end"][1]
+    ref = tmp_path / "cli"
+    p = subprocess.run([str(Path(sys.executable).parent / "formation"), "reference", "--config",
+                        str(ROOT / "experiments" / "bench" / "reference-4.toml"), "--out", str(ref), "--no-figures"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    for out, _ in outs.values():
+        assert (out / "record.npz").read_bytes() == (ref / "record.npz").read_bytes()
+    assert json.loads((ref / "summary.json").read_text())["P_form"] == float(outs["during"][1].split()[1])
