@@ -54,3 +54,13 @@ def test_reference_split_runs_both_ways_to_the_same_record(tmp_path):
     for out, _ in outs.values():
         assert (out / "record.npz").read_bytes() == (ref / "record.npz").read_bytes()
     assert json.loads((ref / "summary.json").read_text())["P_form"] == float(outs["during"][1].split()[1])
+
+
+def test_reference_split_times_every_step_of_the_loop():
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "reference_split.py"), "--config",
+                        str(ROOT / "experiments" / "bench" / "reference-4.toml"), "--steps", "150"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    for step in ("lab.frame", "recorder.on_truth", "brain.sense", "brain.sharing.decide", "delivery.deliver",
+                 "brain.act", "recorder.on_cmd", "lab.step"):
+        assert f"  {step} " in p.stdout

@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/reference_split.py [--config experiments/bench/reference-1000.toml]
                                               [--out /tmp/reference-split] [--at-end]
+    .venv/bin/python tools/reference_split.py --steps 3000
 
 Runs the steps of ``formation reference --no-figures`` (formation.reference.run, then
 formation.results.write_all) one after the other and prints the wall time of each, the load
@@ -10,6 +11,10 @@ ahead of the loop (record.FillAhead) and record.npz written during it (results.R
 ``--at-end`` runs them as before that change: Record.empty before the loop, numpy.savez after the
 summary. P_form is computed twice (the first call also loads the compiled kernel); the summary's
 is the second.
+
+``--steps N`` instead times each call of the loop's body over its first N frames (the lab, the
+recorder, the robot brain, the exchange; the first 100 frames left out) and prints the fastest
+and the median microseconds per frame of each.
 """
 from __future__ import annotations
 
@@ -23,8 +28,35 @@ from pathlib import Path
 T_START = time.perf_counter()
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from formation import config, indicators, results, scenario, simulation  # noqa: E402
+from formation.agents.robot import RobotBrain  # noqa: E402
+from formation.exchange import InProcessDelivery  # noqa: E402
 from formation.record import FillAhead, Record  # noqa: E402
 from formation.supervisor.recorder import Recorder  # noqa: E402
+from formation.tracker.lab import Lab  # noqa: E402
+
+
+def per_step(sc, frames):
+    """Microseconds per call of each step of the loop of formation.simulation.run: name -> list."""
+    lab, brain, rec = Lab(sc), RobotBrain(sc, range(sc.m)), Recorder(sc)
+    delivery = InProcessDelivery(brain.neighbours, holds=brain.sharing.holds(sc.cfg["experiment"]["mode"] == "lockstep"))
+    times = {}
+
+    def tm(name, f):
+        t = time.perf_counter()
+        out = f()
+        times.setdefault(name, []).append(1e6 * (time.perf_counter() - t))
+        return out
+
+    for k in range(min(frames, sc.frames)):
+        q, z, ok = tm("lab.frame", lambda: lab.frame(k))
+        tm("recorder.on_truth", lambda: rec.on_truth(k, q, z, ok))
+        xi = tm("brain.sense", lambda: brain.sense(k, z, ok))
+        pub = tm("brain.sharing.decide", lambda: brain.sharing.decide(k, xi))
+        tm("delivery.deliver", lambda: delivery.deliver(k, xi, pub))
+        _, z_used, xi, v, omega = tm("brain.act", brain.act)
+        tm("recorder.on_cmd", lambda: rec.on_cmd(brain.rows, k, v, omega, z_used, xi))
+        tm("lab.step", lambda: lab.step(v, omega))
+    return {name: sorted(v[100:]) or sorted(v) for name, v in times.items()}
 
 
 def main(argv=None):
@@ -32,7 +64,21 @@ def main(argv=None):
     ap.add_argument("--config", default="experiments/bench/reference-1000.toml")
     ap.add_argument("--out", default="/tmp/reference-split")
     ap.add_argument("--at-end", action="store_true", help="the steps as before: record.npz written at the end")
+    ap.add_argument("--steps", type=int, metavar="N", help="time each call of the loop's body over N frames")
     a = ap.parse_args(argv)
+    if a.steps:
+        sc = scenario.build(config.load(a.config))
+        load0 = os.getloadavg()
+        res = per_step(sc, a.steps)
+        print(f"loop body, {sc.m} robots, frames 100..{min(a.steps, sc.frames) - 1}: microseconds per frame")
+        for name, v in res.items():
+            print(f"  {name:22s} fastest {v[0]:8.1f}   median {v[len(v) // 2]:8.1f}")
+        best = sum(v[0] for v in res.values())
+        print(f"  {'sum':22s} fastest {best:8.1f}   median {sum(v[len(v) // 2] for v in res.values()):8.1f}"
+              f"   (fastest x {sc.frames} frames: {best * sc.frames / 1e6:.2f} s)")
+        print(f"load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} at the start, "
+              f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} at the end")
+        return 0
     steps = {"imports (formation, numpy)": time.perf_counter() - T_START}
     load0 = os.getloadavg()
     sc = scenario.build(config.load(a.config))
