@@ -57,7 +57,7 @@ def run(cfg, progress=None, out_dir=None):
         raise
     ahead.stop()
     if stream is not None:
-        stream.close()                  # the last block was written beside the summary's P_form
+        stream.close()                  # the writer had the last block as soon as the loop ended
     return summary, rec
 
 
