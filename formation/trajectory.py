@@ -159,7 +159,7 @@ class Reference:
         """``r`` of every robot at each of ``times`` (s): ``(len(times), m, 2)``, written into ``out``
         when given. The same floats as ``at_rows(t, slice(None))[0]`` per time (``d_i + c(t)``),
         with one array operation for all of them instead of one per time."""
-        c = np.array([self.path.at(t)[0] for t in times], dtype=float).reshape(-1, 1, 2)
+        c = np.array([self.path.at_floats(t)[0] for t in times], dtype=float).reshape(-1, 1, 2)
         if out is None:
             out = np.empty((c.shape[0], self.robots, 2))
         return np.add(self.offsets, c, out=out)
