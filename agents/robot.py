@@ -52,7 +52,7 @@ class RobotBrain:
         self.est = None                      # pose estimate of the last frame (n, 3); 3 floats on the row path
         self.v = np.zeros(len(robots))       # last command (m/s, rad/s)
         self.omega = np.zeros(len(robots))
-        self.pending = None                  # (k, z (n,3), xi (n,4), rdd (n,2)) sensed, not yet acted on
+        self.pending = None                  # (k, z (n,3), xi (n,4), rdd (n,2), (cos, sin) of z's heading) sensed, not yet acted on
         self.neighbours = exchange.NeighbourErrors(sc, robots)
         self.sharing = exchange.Sharing(sc.comm, sc.dt, len(robots))   # who publishes when (either trigger)
         self.holds = self.sharing.holds(not realtime)                 # event trigger, lockstep: hold markers
@@ -79,18 +79,19 @@ class RobotBrain:
             z = np.where(valid[:, None], z, guess)
         self.est = z
         r, rd, rdd = sc.reference.at_rows(k * sc.dt, self.rows)
-        xi = controller.tracking_error(z, self.zeta, r, rd)
-        self.pending = (k, z, xi, rdd)
+        cs = controller.heading(z[:, 2])
+        xi = controller.tracking_error(z, self.zeta, r, rd, cs)
+        self.pending = (k, z, xi, rdd, cs)
         return xi
 
     def act(self):
         """The command of the sensed frame from the neighbour errors held:
         ``(k, z used, xi, v, omega)``; advances zeta to frame k + 1."""
-        k, z, xi, rdd = self.pending
+        k, z, xi, rdd, cs = self.pending
         nb = self.neighbours
         csum = controller.fleet_coupling(xi, nb.local, nb.senders, mask=nb.has, neighbour_xi=nb.held)
         u = controller.coupled_input(xi, csum, rdd, self.sc.gains)
-        v, omega, zeta_next = controller.compensator(u, z[:, 2], self.zeta, self.sc.dt)
+        v, omega, zeta_next = controller.compensator(u, z[:, 2], self.zeta, self.sc.dt, cs)
         self.zeta = zeta_next
         self.v, self.omega = v, omega
         self.pending = None
@@ -149,28 +150,29 @@ class RobotBrain:
             if isinstance(self.est, list):         # the row path keeps it as 3 floats
                 self.est = np.array([self.est])
             self.sense(k, np.array([p], dtype=float), np.array([ok]))
-            k, z, xi, rdd = self.pending
-            self.pending = (k, z[0].tolist(), xi[0].tolist(), rdd[0].tolist())
+            k, z, xi, rdd, (c, s) = self.pending
+            self.pending = (k, z[0].tolist(), xi[0].tolist(), rdd[0].tolist(), (float(c[0]), float(s[0])))
             return self.pending[2]
         sc = self.sc
         x, y, th = float(p[0]), float(p[1]), float(p[2])
         self.est = [x, y, th]                      # the pose estimate (an array only when dead reckoning needs it)
         (cx, cy), (rdx, rdy), cdd = sc.reference.path.at_floats(k * sc.dt)   # at_rows: offsets + c
-        ex, ey, edx, edy = controller.error_terms(x, y, th, float(self.zeta[0]), self._offset[0] + cx,
+        c, s = controller.heading(th)
+        c, s = float(c), float(s)
+        ex, ey, edx, edy = controller.error_terms(x, y, c, s, float(self.zeta[0]), self._offset[0] + cx,
                                                   self._offset[1] + cy, rdx, rdy)
-        xi = [ex, ey, float(edx), float(edy)]
-        self.pending = (k, [x, y, th], xi, cdd)
+        xi = [ex, ey, edx, edy]
+        self.pending = (k, [x, y, th], xi, cdd, (c, s))
         return xi
 
     def _act_row(self):
         """:meth:`act` of a one-row brain on floats: ``("cmd", k, v, omega, pose used, xi)``."""
-        k, z, xi, rdd = self.pending
+        k, z, xi, rdd, (c, s) = self.pending
         nb = self.neighbours
         c0, c1, c2, c3 = controller.coupling_row(xi, nb.held.tolist(), nb.has.tolist())
         w1 = controller.input_term(rdd[0], xi[0], xi[2], c0, c2, *self._gains[0])
         w2 = controller.input_term(rdd[1], xi[1], xi[3], c1, c3, *self._gains[1])
-        v, omega, zeta_next = controller.compensator_terms(w1, w2, z[2], float(self.zeta[0]), self.sc.dt)
-        omega, zeta_next = float(omega), float(zeta_next)
+        v, omega, zeta_next = controller.compensator_terms(w1, w2, c, s, float(self.zeta[0]), self.sc.dt)
         self.zeta[0] = zeta_next
         self.v[0], self.omega[0] = v, omega
         self.pending = None

@@ -52,19 +52,28 @@ class Gains:
         return cls(*(np.asarray(g[k], dtype=float) for k in ("kp", "kd", "kp_coupling", "kd_coupling")))
 
 
-def error_terms(x, y, theta, zeta, rx, ry, rdx, rdy):
-    """``(e_x, e_y, e'_x, e'_y) = (r - h, r' - zeta (cos theta, sin theta))`` (m, m/s), term by term."""
-    return rx - x, ry - y, rdx - zeta * np.cos(theta), rdy - zeta * np.sin(theta)
+def heading(theta):
+    """``(cos theta, sin theta)`` of the measured heading (rad): what :func:`error_terms` and
+    :func:`compensator_terms` take, computed once per frame for both."""
+    return np.cos(theta), np.sin(theta)
 
 
-def tracking_error(pose, zeta, r, rd):
+def error_terms(x, y, c, s, zeta, rx, ry, rdx, rdy):
+    """``(e_x, e_y, e'_x, e'_y) = (r - h, r' - zeta (c, s))`` (m, m/s), term by term; ``(c, s)`` is
+    :func:`heading` of theta."""
+    return rx - x, ry - y, rdx - zeta * c, rdy - zeta * s
+
+
+def tracking_error(pose, zeta, r, rd, cs=None):
     """``xi = (r - h, r' - h')`` as ``(n, 4)``, with ``h' = zeta (cos theta, sin theta)``.
 
-    ``pose`` ``(n, 3)`` measured; ``zeta`` ``(n,)``; ``r`` ``(n, 2)``; ``rd`` ``(n, 2)`` or ``(1, 2)``.
+    ``pose`` ``(n, 3)`` measured; ``zeta`` ``(n,)``; ``r`` ``(n, 2)``; ``rd`` ``(n, 2)`` or ``(1, 2)``;
+    ``cs``: :func:`heading` of ``pose[:, 2]`` when already computed.
     """
     pose = np.asarray(pose, dtype=float)
+    c, s = heading(pose[:, 2]) if cs is None else cs
     xi = np.empty((pose.shape[0], 4))
-    xi[:, 0], xi[:, 1], xi[:, 2], xi[:, 3] = error_terms(pose[:, 0], pose[:, 1], pose[:, 2], zeta,
+    xi[:, 0], xi[:, 1], xi[:, 2], xi[:, 3] = error_terms(pose[:, 0], pose[:, 1], c, s, zeta,
                                                          r[:, 0], r[:, 1], rd[:, 0], rd[:, 1])
     return xi
 
@@ -153,21 +162,23 @@ def guarded(zeta):
     return np.where(small, np.where(zeta < 0, -ZETA_MIN, ZETA_MIN), zeta)
 
 
-def compensator_terms(w1, w2, theta, zeta, dt):
-    """Dynamic compensator (paper 10-12) term by term: ``(v, omega, zeta_next)``.
+def compensator_terms(w1, w2, c, s, zeta, dt):
+    """Dynamic compensator (paper 10-12) term by term: ``(v, omega, zeta_next)``; ``(c, s)`` is
+    :func:`heading` of theta.
 
     ``u1 = w1 cos theta + w2 sin theta``, ``u2 = -w1 sin theta + w2 cos theta`` (m/s^2);
     ``v = zeta`` (m/s), ``omega = u2 / zeta`` (rad/s, guarded), ``zeta_next = zeta + dt u1``.
     """
-    c, s = np.cos(theta), np.sin(theta)
     u1 = w1 * c + w2 * s
     u2 = -w1 * s + w2 * c
     return zeta, u2 / guarded(zeta), zeta + dt * u1
 
 
-def compensator(w, theta, zeta, dt):
-    """Dynamic compensator (paper 10-12) on ``(n, 2)`` inputs: returns ``(v, omega, zeta_next)``."""
-    _, omega, zeta_next = compensator_terms(w[:, 0], w[:, 1], theta, zeta, dt)
+def compensator(w, theta, zeta, dt, cs=None):
+    """Dynamic compensator (paper 10-12) on ``(n, 2)`` inputs: returns ``(v, omega, zeta_next)``.
+    ``cs``: :func:`heading` of ``theta`` when already computed."""
+    c, s = heading(theta) if cs is None else cs
+    _, omega, zeta_next = compensator_terms(w[:, 0], w[:, 1], c, s, zeta, dt)
     return np.array(zeta, dtype=float), omega, zeta_next
 
 

@@ -76,8 +76,11 @@ def integrate(pose, v, omega, dt):
     half = 0.5 * omega * dt
     chord = v * dt * np.sinc(half / np.pi)          # np.sinc(x) = sin(pi x) / (pi x)
     mid = th + half
-    x_new = np.where(straight, x + v * dt * np.cos(th), x + chord * np.cos(mid))
-    y_new = np.where(straight, y + v * dt * np.sin(th), y + chord * np.sin(mid))
+    x_new = x + chord * np.cos(mid)
+    y_new = y + chord * np.sin(mid)
+    if straight.any():                             # the straight line only where it applies (rare)
+        x_new = np.where(straight, x + v * dt * np.cos(th), x_new)
+        y_new = np.where(straight, y + v * dt * np.sin(th), y_new)
     out = np.empty_like(pose)
     out[..., 0] = x_new
     out[..., 1] = y_new

@@ -118,12 +118,13 @@ def test_controller_terms_on_floats_give_the_bits_of_the_array_functions():
     g = [(float(gains.kp[a]), float(gains.kd[a]), float(gains.kp_c[a]), float(gains.kd_c[a])) for a in (0, 1)]
     for i in range(0, n):
         x, y, th = pose[i].tolist()
-        e = [float(t) for t in controller.error_terms(x, y, th, float(zeta[i]), *r[i].tolist(), *rd[i].tolist())]
+        c, s = (float(t) for t in controller.heading(th))
+        e = list(controller.error_terms(x, y, c, s, float(zeta[i]), *r[i].tolist(), *rd[i].tolist()))
         assert e == xi[i].tolist()
-        c = controller.coupling_row(e, nbr[i].tolist(), has[i].tolist())
-        assert list(c) == csum[i].tolist()
-        w1 = controller.input_term(float(rdd[i, 0]), e[0], e[2], c[0], c[2], *g[0])
-        w2 = controller.input_term(float(rdd[i, 1]), e[1], e[3], c[1], c[3], *g[1])
+        cp = controller.coupling_row(e, nbr[i].tolist(), has[i].tolist())
+        assert list(cp) == csum[i].tolist()
+        w1 = controller.input_term(float(rdd[i, 0]), e[0], e[2], cp[0], cp[2], *g[0])
+        w2 = controller.input_term(float(rdd[i, 1]), e[1], e[3], cp[1], cp[3], *g[1])
         assert [w1, w2] == w[i].tolist()
-        vi, oi, zi = controller.compensator_terms(w1, w2, th, float(zeta[i]), 1 / 30)
-        assert (vi, float(oi), float(zi)) == (v[i], omega[i], zeta_next[i])
+        vi, oi, zi = controller.compensator_terms(w1, w2, c, s, float(zeta[i]), 1 / 30)
+        assert (vi, oi, zi) == (v[i], omega[i], zeta_next[i])
