@@ -89,7 +89,7 @@ class RobotBrain:
         ``(k, z used, xi, v, omega)``; advances zeta to frame k + 1."""
         k, z, xi, rdd, cs = self.pending
         nb = self.neighbours
-        csum = controller.fleet_coupling(xi, nb.local, nb.senders, mask=nb.has, neighbour_xi=nb.held)
+        csum = controller.fleet_coupling(xi, nb.local, nb.senders, mask=nb.has, neighbour_xi=nb.held, slots=nb.slots)
         u = controller.coupled_input(xi, csum, rdd, self.sc.gains)
         v, omega, zeta_next = controller.compensator(u, z[:, 2], self.zeta, self.sc.dt, cs)
         self.zeta = zeta_next

@@ -110,21 +110,49 @@ def coupling_row(xi_self, xi_neighbours, has):
     return s0, s1, s2, s3
 
 
-def fleet_coupling(xi, receivers, senders, mask=None, neighbour_xi=None):
+#: in-degree up to which :func:`edge_slots` lays the edges out per robot (beyond it: ``np.bincount``)
+SLOTS_MAX = 8
+
+
+def edge_slots(receivers, m):
+    """``(m, d)`` edge indices per robot in edge order, padded with ``E`` (a row of zeros), for
+    :func:`fleet_coupling`; None when some robot has more than :data:`SLOTS_MAX` in-edges."""
+    receivers = np.asarray(receivers, dtype=np.int64)
+    deg = np.bincount(receivers, minlength=m)
+    d = int(deg.max()) if len(receivers) else 0
+    if d == 0 or d > SLOTS_MAX:
+        return None
+    slots = np.full((m, d), len(receivers), np.int64)
+    first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+    for e, r in enumerate(receivers.tolist()):
+        slots[r, e - first[r]] = e
+    return slots
+
+
+def fleet_coupling(xi, receivers, senders, mask=None, neighbour_xi=None, slots=None):
     """``sum_{j in N_i} (xi_i - xi_j)`` for every robot, ``(m, 4)``.
 
     ``receivers``/``senders`` are the edge arrays (edge ``senders[e] -> receivers[e]``)
     sorted by receiver then sender. ``neighbour_xi`` ``(E, 4)`` overrides the
     value of ``xi_j`` used on each edge (delayed or held data); ``mask`` ``(E,)``
-    drops edges that have no data yet.
+    drops edges that have no data yet. Each robot's terms are added in edge order from 0.0
+    (as ``np.bincount`` adds them); with ``slots`` (:func:`edge_slots` of ``receivers``) that is
+    done column by column on the robots' edges laid side by side, and a padding slot adds 0.0,
+    which leaves a sum that starts at +0.0 unchanged: the same bits, a fraction of the calls.
     """
     m = xi.shape[0]
     if len(receivers) == 0:
         return np.zeros((m, 4))
     other = xi[senders] if neighbour_xi is None else neighbour_xi
     diff = xi[receivers] - other
-    if mask is not None:
+    if mask is not None and not mask.all():
         diff = np.where(mask[:, None], diff, 0.0)
+    if slots is not None:
+        terms = np.concatenate([diff, np.zeros((1, 4))])[slots]      # (m, d, 4)
+        out = 0.0 + terms[:, 0]
+        for c in range(1, terms.shape[1]):
+            out += terms[:, c]
+        return out
     out = np.empty((m, 4))
     for c in range(4):
         out[:, c] = np.bincount(receivers, weights=diff[:, c], minlength=m)

@@ -51,7 +51,7 @@ import math
 
 import numpy as np
 
-from . import wire
+from . import controller, wire
 
 #: a run id of the length the runtime uses, so the reference counts the same payload bytes.
 RUN_ID_TEMPLATE = "00000000"
@@ -204,6 +204,8 @@ class NeighbourErrors:
         self.receivers = sc.receivers[lo:hi]
         self.senders = sc.senders[lo:hi]
         self.local = self.receivers - robots.start
+        #: the edges laid out per robot for the coupling sum (controller.edge_slots), for a brain of many rows
+        self.slots = controller.edge_slots(self.local, len(robots)) if len(robots) > 1 else None
         c = sc.comm
         self.share_every, self.delay_frames, self.loss = c["share_every"], c["delay_frames"], c["loss"]
         self.seed = sc.seed

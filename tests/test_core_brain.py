@@ -128,3 +128,30 @@ def test_controller_terms_on_floats_give_the_bits_of_the_array_functions():
         assert [w1, w2] == w[i].tolist()
         vi, oi, zi = controller.compensator_terms(w1, w2, c, s, float(zeta[i]), 1 / 30)
         assert (vi, oi, zi) == (v[i], omega[i], zeta_next[i])
+
+
+@pytest.mark.parametrize("graph", ["ring", "directed-path", "directed-ring", "k-nearest"])
+def test_coupling_on_edge_slots_gives_the_bits_of_bincount(graph):
+    """The reference sums each robot's coupling terms on its edges laid side by side
+    (controller.edge_slots); np.bincount is the definition. Random errors with -0.0 and masked edges,
+    a robot without in-edges (directed path), and the in-degree limit (a star hub: bincount)."""
+    from formation import controller, topology
+    rng = np.random.default_rng(9)
+    m = 40
+    A = topology.generate(graph, m) if graph != "k-nearest" else topology.generate(graph, m, k=3)
+    recv, send = np.nonzero(A)                       # A[i, j]: i receives from j
+    order = np.lexsort((send, recv))
+    recv, send = recv[order], send[order]
+    slots = controller.edge_slots(recv, m)
+    assert slots is not None
+    for _ in range(20):
+        xi = rng.normal(0, 1, (m, 4))
+        held = rng.normal(0, 1, (len(recv), 4))
+        held[rng.random(held.shape) < 0.1] = -0.0
+        xi[rng.random(xi.shape) < 0.1] = -0.0
+        held[::5] = xi[recv[::5]]                    # exact cancellations
+        mask = rng.random(len(recv)) < 0.8
+        want = controller.fleet_coupling(xi, recv, send, mask=mask, neighbour_xi=held)
+        got = controller.fleet_coupling(xi, recv, send, mask=mask, neighbour_xi=held, slots=slots)
+        assert got.tobytes() == want.tobytes()       # the same bits, the sign of every zero included
+    assert controller.edge_slots(np.repeat(np.arange(2), controller.SLOTS_MAX + 1), 2) is None
