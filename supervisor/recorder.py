@@ -75,35 +75,17 @@ class Recorder:
 
     def on_cmd(self, i, k, v, omega, p, x):
         """Command ``(v, omega)`` of frame k, with the pose used and xi(k), of robot i (0-based) or,
-        with arrays, of the robots ``i`` (a slice)."""
+        with arrays, of the robots ``i`` (a slice: the reference, which records no applied command)."""
         if k >= self.sc.frames:
             return "stale"
-        if type(i) is int:                       # one robot (the supervisor, per message)
-            return self._on_cmd_one(i, k, v, omega, p, x)
-        if self.have_cmd[k, i].any():            # a slice of rows (the reference): none applied yet
+        one = type(i) is int                    # one robot: plain element checks (per message, the supervisor)
+        if self.have_cmd[k, i] if one else self.have_cmd[k, i].any():
             return "duplicate"
         r = self.rec
         why = None
-        if not self.have_applied[k, i].any():
+        if not (self.have_applied[k, i] if one else self.have_applied[k, i].any()):
             r.cmd[k, i, 0] = v
             r.cmd[k, i, 1] = omega
-            r.zeta[k, i] = v                    # v = zeta (the compensator's state at frame k)
-        elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != omega:
-            self.cmd_not_applied += 1
-            why = "cmd not as applied"
-        r.pose_meas[k, i] = p
-        r.xi[k, i] = x
-        self.have_cmd[k, i] = True
-        return why
-
-    def _on_cmd_one(self, i, k, v, omega, p, x):
-        """:meth:`on_cmd` of robot i alone (v, omega floats; p, x lists): the same entries, fewer numpy calls."""
-        if self.have_cmd[k, i]:
-            return "duplicate"
-        r = self.rec
-        why = None
-        if not self.have_applied[k, i]:
-            r.cmd[k, i] = (v, omega)
             r.zeta[k, i] = v                    # v = zeta (the compensator's state at frame k)
         elif r.cmd[k, i, 0] != v or r.cmd[k, i, 1] != omega:
             self.cmd_not_applied += 1
