@@ -32,11 +32,13 @@ def test_floor_realtime_counts_every_command_of_every_frame():
 
 
 def test_cpu_split_reads_every_role_over_the_frames_only():
-    p = subprocess.run([sys.executable, str(ROOT / "tools" / "cpu_split.py"), "--robots", "3", "--duration", "60",
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "cpu_split.py"), "--robots", "3", "--duration", "150",
                         "--floor-frames", "120", "--json"], capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, p.stdout + p.stderr
     project, bare = json.loads(p.stdout.strip().splitlines()[-1])
     assert (project["program"], bare["program"]) == ("formation", "floor")
+    # 4500 frames: at least two progress lines (every 2 s) unless the run beats 1000 frames/s
+    assert project["window"] == "frames" and 0 < project["frames"] < 4500
     for res in (project, bare):
         cpu = res["cpu_ms_per_frame"]
         assert res["error"] is None and res["frames"] > 0

@@ -5,8 +5,9 @@
 Starts a router, the tracker and the agents with the per-role commands, runs one supervisor
 (ring: preset E at 4 robots, the ring generator otherwise; one robot displaced) and reads each
 process's CPU time (user + system, from /proc/<pid>/stat) at the supervisor's first and last
-progress line, so only frames count (not start-up, set-up or writing the record): CPU ms per frame
-of every role. Then the same for `tools/floor.py` (the bare message pattern, over its frames).
+progress line (said every 2 s), so only frames count (not start-up, set-up or writing the record):
+CPU ms per frame of every role. A run too short for two progress lines is measured whole, set-up
+included, and says so (``window``). Then the same for `tools/floor.py` (the bare message pattern, over its frames).
 Both are measured in the same minutes; on this shared 2-core machine only such pairs compare.
 """
 from __future__ import annotations
@@ -47,23 +48,29 @@ def project(robots, duration, settle=2.0) -> dict:
         sup = subprocess.Popen(system.supervisor_argv(cfg, tmp / "out"), stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
         procs = {**system.procs, "supervisor": sup}
+        snap = (lambda: {n: cpu_seconds(p.pid) for n, p in procs.items()})
+        start = snap()
         out = []
         reader = threading.Thread(target=lambda: out.append(sup.stdout.read()), daemon=True)
         reader.start()
         for line in sup.stderr:
             hit = PROGRESS.search(line)
             if hit:
-                marks.append((int(hit.group(1)), {n: cpu_seconds(p.pid) for n, p in procs.items()},
-                              time.perf_counter()))
+                marks.append((int(hit.group(1)), snap(), time.perf_counter()))
+        end = snap()                         # the supervisor has closed its output: the run is over
         sup.wait()
         reader.join(10)
     finally:
         system.stop()
         shutil.rmtree(tmp, ignore_errors=True)
-    if sup.returncode != 0 or len(marks) < 2:
-        return {"error": f"supervisor exit {sup.returncode}, {len(marks)} progress lines (a longer --duration?)"}
+    if sup.returncode != 0:
+        return {"error": f"supervisor exit {sup.returncode}"}
+    if len(marks) < 2:                       # a short or fast run (progress is said every 2 s): the whole run
+        frames = round(duration * 30)
+        return {"frames": frames, "frames_per_s": None, "window": "whole run (set-up included)",
+                "cpu_ms_per_frame": floor.cpu_per_frame(start, end, frames), "error": None}
     (k0, a, t0), (k1, b, t1) = marks[0], marks[-1]
-    return {"frames": k1 - k0, "frames_per_s": (k1 - k0) / (t1 - t0),
+    return {"frames": k1 - k0, "frames_per_s": (k1 - k0) / (t1 - t0), "window": "frames",
             "cpu_ms_per_frame": floor.cpu_per_frame(a, b, k1 - k0), "error": None}
 
 
