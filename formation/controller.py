@@ -78,19 +78,6 @@ def tracking_error(pose, zeta, r, rd, cs=None):
     return xi
 
 
-def coupling_sum(xi_self, xi_neighbours):
-    """``sum_j (xi_i - xi_j)`` for one robot: ``(4,)`` from ``(4,)`` and ``(k, 4)``.
-
-    Summed in the order given. The runtime uses :func:`fleet_coupling` for any number of
-    rows (a robot brain of one row or of the whole fleet); it sums each robot's neighbours in
-    increasing id, starting from 0, so it rounds exactly as this sum in that order does.
-    """
-    acc = np.zeros(4)
-    for row in xi_neighbours:
-        acc += xi_self - row
-    return acc
-
-
 def coupling_row(xi_self, xi_neighbours, has):
     """``sum_j (xi_i - xi_j)`` for one robot on Python floats: 4 floats from 4 floats and rows of 4.
 
@@ -171,8 +158,8 @@ def input_term(rdd, e, ed, c, cd, kp, kd, kp_c, kd_c):
 def coupled_input(xi, csum, rdd, gains: Gains):
     """``w = r'' + kd e' + kp e + kd_c C_e' + kp_c C_e`` (m/s^2), ``(n, 2)``.
 
-    ``csum`` is the coupling sum ``(n, 4)`` from :func:`coupling_sum` or
-    :func:`fleet_coupling`.
+    ``csum`` is the coupling sum ``(n, 4)`` from :func:`fleet_coupling` (one robot on floats:
+    :func:`coupling_row`).
     """
     w = np.empty((xi.shape[0], 2))
     for a in (0, 1):

@@ -131,7 +131,7 @@ def test_coupled_input_and_coupling_sums_hand_example():
     g = controller.Gains(np.array([1.0, 2.0]), np.array([3.0, 4.0]), np.array([5.0, 6.0]), np.array([7.0, 8.0]))
     xi = np.array([[1.0, 2.0, 3.0, 4.0], [0.0, 1.0, 0.0, 1.0], [2.0, 0.0, 1.0, 0.0]])
     # robot 1 receives 2 and 3: sum (xi_1 - xi_j) = (1,1,3,3) + (-1,2,2,4) = (0,3,5,7)
-    csum1 = controller.coupling_sum(xi[0], xi[1:])
+    csum1 = controller.coupling_row(xi[0].tolist(), xi[1:].tolist(), [True, True])
     np.testing.assert_array_equal(csum1, [0, 3, 5, 7])
     recv, send = np.array([0, 0, 2]), np.array([1, 2, 0])   # 2->1, 3->1, 1->3
     cs = controller.fleet_coupling(xi, recv, send)
