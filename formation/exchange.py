@@ -266,7 +266,7 @@ class InProcessDelivery:
     def __init__(self, table: NeighbourErrors, holds=False):
         self.table = table
         self.holds = holds
-        self.history = {}                            # frame -> (xi (m, 4), pub (m,), all published)
+        self.history = {}                            # frame -> (xi (m, 4), pub (m,))
         self.last = -1
         self.published_msgs = 0
         self.published_bytes = 0
@@ -303,39 +303,31 @@ class InProcessDelivery:
         send a hold marker when ``holds``), then take what is wanted at frame k."""
         t = self.table
         n_pub = int(np.count_nonzero(pub))
-        every = n_pub == len(pub)
         if n_pub:
-            self.history[k] = (xi, pub, every)
+            self.history[k] = (xi, pub)
             self.published_msgs += n_pub
             self.published_bytes += n_pub * self._size(k)
-        if self.holds and not every:
-            self.history.setdefault(k, (xi, pub, every))
+        if self.holds and n_pub < len(pub):
+            self.history.setdefault(k, (xi, pub))
             self.hold_msgs += len(pub) - n_pub
             self.hold_bytes += (len(pub) - n_pub) * wire.hold_size(RUN_ID_TEMPLATE, k)
         s = wanted_frame(k, t.share_every, t.delay_frames)
         if s >= 0 and s != self.last and s in self.history:
             self.last = s
-            sent, sent_pub, sent_every = self.history[s]
-            values = sent.take(t.senders, axis=0)
-            if sent_every:                           # every sender published at s: no hold markers
-                arrive = t.take(slice(None), s, values)
-                if arrive.all():
-                    self._whole_msgs += 1
-                    self._whole_bytes += self._size(s)
-                else:
-                    self.lost_msgs += len(arrive) - int(np.count_nonzero(arrive))
-                    self._link_msgs += arrive
-                    self._link_bytes += arrive * self._size(s)
+            sent, sent_pub = self.history[s]
+            on_edge = None if sent_pub.all() else sent_pub[t.senders]   # None: every sender published at s
+            arrive = t.take(slice(None), s, sent.take(t.senders, axis=0), on_edge)
+            if on_edge is None and arrive.all():     # the common case: one count for every edge
+                self._whole_msgs += 1
+                self._whole_bytes += self._size(s)
             else:
-                on_edge = sent_pub[t.senders]
-                arrive = t.take(slice(None), s, values, on_edge)
-                self.lost_msgs += int((on_edge & ~arrive).sum())
+                self.lost_msgs += int(np.count_nonzero(~arrive if on_edge is None else on_edge & ~arrive))
                 self._link_msgs += arrive
                 self._link_bytes += arrive * self._size(s)
-                if self.holds:
-                    marked = ~on_edge
-                    self.link_hold_msgs += marked
-                    self.link_hold_bytes += marked * wire.hold_size(RUN_ID_TEMPLATE, s)
+            if self.holds and on_edge is not None:
+                marked = ~on_edge
+                self.link_hold_msgs += marked
+                self.link_hold_bytes += marked * wire.hold_size(RUN_ID_TEMPLATE, s)
             for old in [f for f in self.history if f < s]:
                 del self.history[old]
                 self._sizes.pop(old, None)
