@@ -129,7 +129,8 @@ def main():
     rows = []
     for m in args.robots:
         row = {"robots": m}
-        fl = floor.measure(m, args.floor_frames, preset="E" if m == 4 else None, generator="ring")
+        topology = {"preset": "E"} if m == 4 else {"generator": "ring"}     # as _topology(m)
+        fl = floor.measure(m, args.floor_frames, **topology)
         row["floor_frames_per_s"] = fl.get("frames_per_s")
         modes = ["lockstep"] + ([] if args.no_realtime else ["realtime"])
         for mode in modes:
@@ -151,8 +152,7 @@ def main():
                 row[mode]["rss_mb"] = {"agent_max": max(agents) if agents else None,
                                        **{k: v for k, v in peak.items() if not k.startswith("agent")}}
         if not args.no_realtime:
-            frt = floor.measure(m, round(args.duration * 30), preset="E" if m == 4 else None,
-                                generator=None if m == 4 else "ring", realtime=True)
+            frt = floor.measure(m, round(args.duration * 30), realtime=True, **topology)
             row["floor_realtime"] = {k: frt.get(k) for k in ("late_frames", "missing_cmds", "p50_ms", "p99_ms",
                                                             "error")}
         fps, fl_fps = row.get("lockstep", {}).get("frames_per_s"), row["floor_frames_per_s"]

@@ -207,18 +207,32 @@ def role_tracker(a):
         else:
             publish(k + 1)
 
-    if a.realtime:
-        sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(lambda sample: on_cmd_rt(sample)))
-        rt = {"t_pub": [0.0] * frames, "got": [0] * frames, "lat": []}
+    def lockstep():
+        """Frame k + 1 as soon as every command of frame k is in (:func:`on_cmd`)."""
+        sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd))
+        print(json.dumps({"event": "start"}), flush=True)
+        t0 = time.perf_counter()
+        publish(0)
+        ok = finished.wait(RUN_TIMEOUT)
+        wall = time.perf_counter() - t0
+        print(json.dumps({"event": "end"}), flush=True)
+        return sub, {"robots": m, "frames": state["k"] if not ok else frames, "wall_s": wall,
+                     "frames_per_s": frames / wall if ok else None,
+                     "error": None if ok else f"stalled at frame {state['k']}"}
+
+    def realtime():
+        """Frames on the wall clock; every command counted against its frame's publication time."""
+        t_pub, got, lat = [0.0] * frames, [0] * frames, []
 
         def on_cmd_rt(sample):
             now = time.perf_counter()
             k = _frame(sample.payload)
             with lock:
                 if 0 <= k < frames:
-                    rt["got"][k] += 1
-                    rt["lat"].append(1000.0 * (now - rt["t_pub"][k]))
+                    got[k] += 1
+                    lat.append(1000.0 * (now - t_pub[k]))
 
+        sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd_rt))
         print(json.dumps({"event": "start"}), flush=True)
         dt = 1.0 / a.rate
         t0 = time.perf_counter() + dt
@@ -229,36 +243,24 @@ def role_tracker(a):
                 finished.wait(wait)            # never set: a bounded sleep
             with lock:
                 if k > 0:
-                    missing += m - rt["got"][k - 1]
+                    missing += m - got[k - 1]
                 if k == frames:
                     break
                 if time.perf_counter() - (t0 + k * dt) > dt:
                     late += 1
-                rt["t_pub"][k] = time.perf_counter()
+                t_pub[k] = time.perf_counter()
             publish(k)
         wall = time.perf_counter() - t0
         print(json.dumps({"event": "end"}), flush=True)
-        lat = sorted(rt["lat"])
-        pct = (lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] if lat else None)
-        print(json.dumps({"robots": m, "frames": frames, "wall_s": wall, "frames_per_s": None, "realtime": True,
-                          "rate_hz": a.rate, "late_frames": late, "missing_cmds": missing,
-                          "p50_ms": pct(0.50), "p99_ms": pct(0.99), "error": None}), flush=True)
-        s.put(f"{FLEET}/end", b"")
-        time.sleep(0.2)
-        for e in (sub, watch, truth, *pubs):
-            e.undeclare()
-        s.close()
-        return
-    sub = s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd))
-    print(json.dumps({"event": "start"}), flush=True)
-    t0 = time.perf_counter()
-    publish(0)
-    ok = finished.wait(RUN_TIMEOUT)
-    wall = time.perf_counter() - t0
-    print(json.dumps({"event": "end"}), flush=True)
-    print(json.dumps({"robots": m, "frames": state["k"] if not ok else frames, "wall_s": wall,
-                      "frames_per_s": frames / wall if ok else None,
-                      "error": None if ok else f"stalled at frame {state['k']}"}), flush=True)
+        with lock:                             # a late command may still be counted
+            ordered = sorted(lat)
+        pct = (lambda q: ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else None)
+        return sub, {"robots": m, "frames": frames, "wall_s": wall, "frames_per_s": None, "realtime": True,
+                     "rate_hz": a.rate, "late_frames": late, "missing_cmds": missing,
+                     "p50_ms": pct(0.50), "p99_ms": pct(0.99), "error": None}
+
+    sub, result = realtime() if a.realtime else lockstep()
+    print(json.dumps(result), flush=True)
     s.put(f"{FLEET}/end", b"")
     time.sleep(0.2)
     for e in (sub, watch, truth, *pubs):
