@@ -20,6 +20,51 @@ def test_floor_runs_the_message_pattern_to_the_end():
     assert 0 < cpu["agent_mean"] <= cpu["agent_max"] and cpu["total"] > cpu["router"] > 0
 
 
+def _floor(*args):
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "floor.py"), *args, "--json"], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_floor_wire_and_work_rungs_carry_real_messages_and_do_the_projects_work(tmp_path):
+    """--wire: every role decodes (checks) real wire messages, or the run stalls; --work: the bodies end
+    where `formation reference` puts them, bit for bit, so the rung does the project's whole pure work."""
+    import types
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import floor
+
+    from formation import reference
+    wired = _floor("--robots", "3", "--frames", "90", "--generator", "complete", "--wire")
+    assert wired["error"] is None and wired["frames"] == 90 and "q_last" not in wired
+    worked = _floor("--robots", "3", "--frames", "90", "--generator", "complete", "--work")
+    assert worked["error"] is None and worked["frames"] == 90
+    sc = floor._scenario(types.SimpleNamespace(preset=None, generator="complete", frames=90, robots=3,
+                                               realtime=False))
+    _summary, rec = reference.run(sc.cfg, out_dir=str(tmp_path / "ref"))
+    q = np.array(worked["q_last"])
+    assert np.array_equal(q, rec.pose_true[90]) and not np.array_equal(q, rec.pose_true[89])
+
+
+def test_floor_work_is_lockstep_only():
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "floor.py"), "--work", "--realtime"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "lockstep only" in p.stderr
+
+
+def test_cpu_split_medians_of_repeated_runs():
+    sys.path.insert(0, str(ROOT / "tools"))
+    import cpu_split
+    runs = [{"frames_per_s": f, "cpu_ms_per_frame": {"router": c, "total": 3 * c}, "error": None}
+            for f, c in ((300.0, 1.0), (100.0, 3.0), (200.0, 2.0))] + [{"error": "stalled"}]
+    med = cpu_split.median_row(runs)
+    assert med["frames_per_s"] == 200.0 and med["cpu_ms_per_frame"] == {"router": 2.0, "total": 6.0}
+    assert med["runs"] == 3 and sorted(med["frames_per_s_all"]) == [100.0, 200.0, 300.0]
+
+
 def test_floor_realtime_counts_every_command_of_every_frame():
     p = subprocess.run([sys.executable, str(ROOT / "tools" / "floor.py"), "--robots", "3", "--frames", "60",
                         "--realtime", "--rate", "30", "--json"], capture_output=True, text=True, timeout=120)

@@ -9,6 +9,11 @@ progress line (said every 2 s), so only frames count (not start-up, set-up or wr
 CPU ms per frame of every role. A run too short for two progress lines is measured whole, set-up
 included, and says so (``window``). Then the same for `tools/floor.py` (the bare message pattern, over its frames).
 Both are measured in the same minutes; on this shared 2-core machine only such pairs compare.
+
+``--ladder`` adds the floor's two middle rungs (``floor.py --wire``: the real wire messages encoded
+and checked by every role; ``--work``: the project's pure work on them as well, without its process
+shell), so the gap splits into the wire format, the work and the shell. ``--repeat N`` runs the
+whole set N times, interleaved, and the table gives each program's median frames/s and CPU.
 """
 from __future__ import annotations
 
@@ -74,6 +79,21 @@ def project(robots, duration, settle=2.0) -> dict:
             "cpu_ms_per_frame": floor.cpu_per_frame(a, b, k1 - k0), "error": None}
 
 
+LADDER = (("floor", {}), ("floor --wire", {"wire": True}), ("floor --work", {"work": True}))
+
+
+def median_row(results) -> dict:
+    """The median frames/s of repeated runs, and each role's median CPU ms per frame."""
+    ok = [r for r in results if not r.get("error")]
+    if not ok:
+        return results[0]
+    mid = (lambda xs: sorted(xs)[len(xs) // 2])
+    fps = [r["frames_per_s"] for r in ok if r.get("frames_per_s")]
+    cpu = {role: mid([r["cpu_ms_per_frame"][role] for r in ok]) for role in ok[0]["cpu_ms_per_frame"]}
+    return {"frames_per_s": mid(fps) if fps else None, "cpu_ms_per_frame": cpu, "runs": len(ok),
+            "frames_per_s_all": fps, "error": None}
+
+
 def table(rows) -> str:
     lines = ["| robots | program | frames/s | " + " | ".join(f"{r} ms" for r in ROLES) + " |",
              "|---:|---|---:|" + "---:|" * len(ROLES)]
@@ -91,14 +111,22 @@ def main():
     ap.add_argument("--duration", type=float, default=60.0, help="s of experiment time (30 frames/s)")
     ap.add_argument("--floor-frames", type=int, default=2000)
     ap.add_argument("--no-floor", action="store_true")
+    ap.add_argument("--ladder", action="store_true", help="also the floor with --wire and with --work")
+    ap.add_argument("--repeat", type=int, default=1, help="run everything N times, interleaved; medians")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     rows = []
+    rungs = () if args.no_floor else LADDER if args.ladder else LADDER[:1]
     for m in args.robots:
-        rows.append((m, "formation", project(m, args.duration)))
-        if not args.no_floor:
-            rows.append((m, "floor", floor.measure(m, args.floor_frames, preset="E" if m == 4 else None,
-                                                   generator=None if m == 4 else "ring")))
+        runs = {name: [] for name in ("formation", *(n for n, _ in rungs))}
+        for rep in range(args.repeat):
+            if args.repeat > 1:
+                print(f"cpu_split: {m} robots, round {rep + 1}/{args.repeat}", file=sys.stderr, flush=True)
+            runs["formation"].append(project(m, args.duration))
+            for name, opts in rungs:
+                runs[name].append(floor.measure(m, args.floor_frames, preset="E" if m == 4 else None,
+                                                generator=None if m == 4 else "ring", **opts))
+        rows += [(m, name, res[0] if args.repeat == 1 else median_row(res)) for name, res in runs.items()]
     if args.json:
         print(json.dumps([{"robots": m, "program": n, **r} for m, n, r in rows]))
     else:

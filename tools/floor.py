@@ -20,7 +20,19 @@ k + 1 starts) and the pose -> command latency percentiles, what `formation run` 
 realtime. Every run also reports the CPU time of each role per frame (from /proc, over the frames
 only: from the tracker's first frame to its last).
 
-The frame number travels in the first 4 bytes of each payload; the rest is padding.
+The frame number travels in the first 4 bytes of each payload; the rest is padding. With
+``--wire`` every payload is instead a real message of :mod:`formation.wire` (fixed numbers), and
+every role decodes and checks each message it receives with the project's own decoders
+(``decode_pose``, ``decode_exchange``, ``decode_cmd_on``, ``decode_truth``) and encodes what it
+sends with its encoders: the per-message work the wire contract makes unavoidable, still with no
+control, body step or recording. ``--work`` adds the project's own pure work on top of that: each
+agent runs its :class:`agents.robot.RobotBrain` (sensing, event trigger, coupled law, compensator),
+the tracker its :class:`tracker.lab.Lab` (camera, perturbations, body step; the truth of a frame
+goes out with its commands, as in the tracker), and the supervisor its
+:class:`supervisor.recorder.Recorder`: the project without its process shell (the run protocol,
+counters, re-sends, liveliness checks, the main threads). The ladder floor -> ``--wire`` ->
+``--work`` -> project tells how much of the gap is the wire format, how much the control and
+recording work, and how much the shell (``tools/cpu_split.py --ladder``).
 Prints ``frames/s`` (or one JSON object with ``--json``). Every wait is bounded.
 """
 from __future__ import annotations
@@ -92,8 +104,22 @@ def _payload(k, size):
     return k.to_bytes(4, "little") + bytes(size - 4)
 
 
-def _frame(payload) -> int:
-    return int.from_bytes(payload.to_bytes()[:4], "little")
+def _frame(sample) -> int:
+    return int.from_bytes(sample.payload.to_bytes()[:4], "little")
+
+
+WIRE_RUN = "0123abcd"     # the run id of ``--wire`` messages
+
+
+def _scenario(a):
+    """``--work``: the scenario of the run `tools/cpu_split.py` measures (one robot displaced), with
+    enough frames for ``a.frames``."""
+    from formation import config, scenario
+    topology = f'preset = "{a.preset}"' if a.preset else f'generator = "{a.generator}"'
+    text = (f'[experiment]\nduration = {a.frames / 30 + 1:.3f}\nmode = "{"realtime" if a.realtime else "lockstep"}"\n'
+            f'[topology]\n{topology}\n[trajectory]\nrobots = {a.robots}\n'
+            f'[[initial]]\nrobot = 1\noffset = [-0.1, 0.05, 0.0]\n')
+    return scenario.build(config.resolve(config.parse_text(text, "floor")))
 
 
 # ---------------------------------------------------------------- roles (each its own process)
@@ -122,33 +148,78 @@ def role_agent(a):
     state = {"pose": -1, "next": 0}
     got = {}                                  # frame -> neighbours' errors in
 
+    if a.wire:
+        from formation import wire
+        me, xi, pose = i + 1, (0.1, 0.2, 0.3, 0.4), (0.1, 0.2, 0.3)
+        pose_frame = lambda smp: wire.decode_pose(smp.payload.to_bytes(), WIRE_RUN, me, a.frames)[0]  # noqa: E731
+        err_frame = lambda smp, j: wire.decode_exchange(smp.payload.to_bytes(), WIRE_RUN, j + 1, a.frames)[0]  # noqa: E731
+        error_msg = lambda k: wire.encode_error(WIRE_RUN, k, me, xi, time.time())  # noqa: E731
+        cmd_msg = lambda k: wire.encode_cmd(WIRE_RUN, k, me, 0.1, 0.2, pose, xi, time.time())  # noqa: E731
+    else:
+        pose_frame, err_frame = _frame, (lambda smp, _j: _frame(smp))
+        error_msg = (lambda k: _payload(k, sz["error"]))  # noqa: E731
+        cmd_msg = (lambda k: _payload(k, sz["cmd"]))  # noqa: E731
+    if a.work:
+        from agents.robot import RobotBrain
+        brain = RobotBrain(_scenario(a), i, a.realtime)
+
+        def emit(outputs):
+            ts = time.time()
+            for out in outputs:
+                if out[0] == "error":
+                    err_pub.put(wire.encode_error(WIRE_RUN, out[1], me, out[2], ts))
+                elif out[0] == "hold":
+                    err_pub.put(wire.encode_hold(WIRE_RUN, out[1], me))
+                else:
+                    _, k, v, omega, p, x = out
+                    cmd_pub.put(wire.encode_cmd(WIRE_RUN, k, me, v, omega, p, x, ts))
+
+        def on_pose_work(sample):
+            k, p, ok, _ts = wire.decode_pose(sample.payload.to_bytes(), WIRE_RUN, me, a.frames)
+            with lock:
+                emit(brain.on_pose(k, p, ok)[0])
+
+        def on_error_work(sample, j):
+            payload = sample.payload.to_bytes()
+            k, x, _ts = wire.decode_exchange(payload, WIRE_RUN, j + 1, a.frames)
+            with lock:
+                emit(brain.on_error(j, k, x, len(payload))[0])
+
+        s_pose = [s.declare_subscriber(f"formation/{FLEET}/robot/{i + 1}/pose", _cb(on_pose_work))]
+        s_err = [s.declare_subscriber(f"formation/{FLEET}/robot/{j + 1}/error",
+                                      _cb(lambda smp, j=j: on_error_work(smp, j))) for j in nbrs]
+        token = s.liveliness().declare_token(f"formation/{FLEET}/alive/agent/{i + 1}")
+        _wait_end(s, (*s_pose, *s_err, token, err_pub, cmd_pub))
+        return
+
     def try_cmd():
         k = state["next"]
         if state["pose"] == k and len(got.get(k, ())) == len(nbrs):
             got.pop(k, None)
             state["next"] = k + 1
-            cmd_pub.put(_payload(k, sz["cmd"]))
+            cmd_pub.put(cmd_msg(k))
 
     def on_pose(sample):
-        k = _frame(sample.payload)
-        err_pub.put(_payload(k, sz["error"]))
+        k = pose_frame(sample)
+        err_pub.put(error_msg(k))
         if a.realtime:                         # realtime: the command at once, from what is held
-            cmd_pub.put(_payload(k, sz["cmd"]))
+            cmd_pub.put(cmd_msg(k))
             return
         with lock:
             state["pose"] = k
             try_cmd()
 
-    def on_error(sample):
-        k = _frame(sample.payload)
+    def on_error(sample, j):
+        k = err_frame(sample, j)
         if a.realtime:
             return
         with lock:
-            got.setdefault(k, set()).add(str(sample.key_expr))
+            got.setdefault(k, set()).add(j)
             try_cmd()
 
     subs = [s.declare_subscriber(f"formation/{FLEET}/robot/{i + 1}/pose", _cb(on_pose))]
-    subs += [s.declare_subscriber(f"formation/{FLEET}/robot/{j + 1}/error", _cb(on_error)) for j in nbrs]
+    subs += [s.declare_subscriber(f"formation/{FLEET}/robot/{j + 1}/error", _cb(lambda smp, j=j: on_error(smp, j)))
+             for j in nbrs]
     token = s.liveliness().declare_token(f"formation/{FLEET}/alive/agent/{i + 1}")
     _wait_end(s, (*subs, token, err_pub, cmd_pub))
 
@@ -156,8 +227,28 @@ def role_agent(a):
 def role_supervisor(a):
     s = _session(a.endpoint)
     n = [0]
-    subs = [s.declare_subscriber(f"formation/{FLEET}/truth", _cb(lambda _s: n.__setitem__(0, n[0] + 1))),
-            s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(lambda _s: None))]
+    on_truth, on_cmd = (lambda _s: n.__setitem__(0, n[0] + 1)), (lambda _s: None)
+    if a.wire:
+        from formation import wire
+        m, frames = a.robots, a.frames
+        on_truth = lambda smp: wire.decode_truth(smp.payload.to_bytes(), WIRE_RUN, m, frames)  # noqa: E731
+        on_cmd = lambda smp: wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m,  # noqa: E731
+                                                frames)
+    if a.work:
+        from supervisor.recorder import Recorder
+        rec, lock = Recorder(_scenario(a)), threading.Lock()
+
+        def on_truth(smp):
+            k, q, z, ok, _ts, c, ca = wire.decode_truth(smp.payload.to_bytes(), WIRE_RUN, m, frames)
+            with lock:
+                rec.on_truth(k, q, z, ok, c, ca)
+
+        def on_cmd(smp):
+            i, k, v, w, p, x, _ts = wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m, frames)
+            with lock:
+                rec.on_cmd(i, k, v, w, p, x)
+    subs = [s.declare_subscriber(f"formation/{FLEET}/truth", _cb(on_truth)),
+            s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd))]
     token = s.liveliness().declare_token(f"formation/{FLEET}/alive/supervisor/0")
     _wait_end(s, (*subs, token))
 
@@ -188,13 +279,56 @@ def role_tracker(a):
     state = {"k": 0, "n": 0}
     finished = threading.Event()
 
-    def publish(k):
-        for i in range(m):
-            pubs[i].put(_payload(k, sz["pose"]))
-        truth.put(_payload(k, sz["truth"]))
+    if a.wire:
+        import numpy as np
+        from formation import wire
+        q, ok = np.full((m, 3), 0.1), np.ones(m, bool)
+        c = np.full((m, 2), 0.1)
+        cmd_frame = lambda smp: wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m,  # noqa: E731
+                                                   frames)[1]
+
+        def publish(k):
+            ts = time.time()
+            for i in range(m):
+                pubs[i].put(wire.encode_pose(WIRE_RUN, k, i + 1, (0.1, 0.2, 0.3), True, ts))
+            truth.put(wire.encode_truth(WIRE_RUN, k, q, q, ok, ts, c, ok))
+        if a.work:
+            from tracker.lab import Lab
+            lab = Lab(_scenario(a))
+            v, w, have = np.zeros(m), np.zeros(m), np.zeros(m, bool)
+            frame, work_lock = [None], threading.Lock()
+
+            def publish(k):
+                ts = time.time()
+                frame[0] = f = lab.frame(k)
+                zl, okl = f[1].tolist(), f[2].tolist()
+                for i in range(m):
+                    pubs[i].put(wire.encode_pose(WIRE_RUN, k, i + 1, zl[i], okl[i], ts))
+
+            def cmd_frame(smp):
+                """Take the command; the m-th of frame k sends the truth of k and steps the bodies."""
+                i, k, vi, wi, _p, _x, _ts = wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(),
+                                                               WIRE_RUN, m, frames)
+                with work_lock:
+                    if k != state["k"] or have[i]:
+                        return -1
+                    have[i], v[i], w[i] = True, vi, wi
+                    if have.all():
+                        c[:, 0], c[:, 1] = v, w
+                        truth.put(wire.encode_truth(WIRE_RUN, k, *frame[0], time.time(), c, have))
+                        lab.step(v, w)
+                        have[:] = False
+                return k
+    else:
+        cmd_frame = _frame
+
+        def publish(k):
+            for i in range(m):
+                pubs[i].put(_payload(k, sz["pose"]))
+            truth.put(_payload(k, sz["truth"]))
 
     def on_cmd(sample):
-        k = _frame(sample.payload)
+        k = cmd_frame(sample)
         with lock:
             if k != state["k"]:
                 return
@@ -226,7 +360,7 @@ def role_tracker(a):
 
         def on_cmd_rt(sample):
             now = time.perf_counter()
-            k = _frame(sample.payload)
+            k = cmd_frame(sample)
             with lock:
                 if 0 <= k < frames:
                     got[k] += 1
@@ -260,6 +394,8 @@ def role_tracker(a):
                      "p50_ms": pct(0.50), "p99_ms": pct(0.99), "error": None}
 
     sub, result = realtime() if a.realtime else lockstep()
+    if a.work and result["error"] is None:
+        result["q_last"] = lab.q.tolist()     # the bodies after the last frame's step (checked by the tests)
     print(json.dumps(result), flush=True)
     s.put(f"{FLEET}/end", b"")
     time.sleep(0.2)
@@ -299,20 +435,23 @@ def cpu_per_frame(before, after, frames) -> dict:
 
 
 def measure(robots, frames=600, preset=None, generator="ring", direct=False, realtime=False, rate=30.0,
-            p2p=False) -> dict:
+            p2p=False, wire=False, work=False) -> dict:
     """Run the floor once; returns ``{"robots", "frames", "wall_s", "frames_per_s", "cpu_ms_per_frame",
     "error"}`` (and with ``realtime`` the late frames, missing commands and latency percentiles).
 
     ``direct``: every callback on Zenoh's network thread (``indirect=False``) instead of the
     per-subscriber Python thread zenoh-python uses by default. ``cpu_ms_per_frame``: each role's
-    CPU per frame over the frames only (:func:`cpu_per_frame`)."""
+    CPU per frame over the frames only (:func:`cpu_per_frame`). ``wire``: real :mod:`formation.wire`
+    messages, encoded and decoded by every role; ``work``: the project's pure work on them too (see the
+    module's docstring)."""
     if preset is None and generator is None:
         generator = "ring"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     base = [sys.executable, os.path.abspath(__file__), "role", "--endpoint", endpoint, "--robots", str(robots),
             "--frames", str(frames)] + (["--preset", preset] if preset else ["--generator", generator]) + (
             ["--direct"] if direct else []) + (["--realtime", "--rate", str(rate)] if realtime else []) + (
-            ["--p2p"] if p2p else [])
+            ["--p2p"] if p2p else []) + (["--wire"] if wire or work else []) + (
+            ["--work"] if work else [])
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     procs = [subprocess.Popen(base + ["--name", "router"], env=env, stdin=subprocess.DEVNULL)]
     t_end = time.monotonic() + START_TIMEOUT
@@ -382,8 +521,15 @@ def main(argv=None):
                        help="agents as Zenoh peers with direct links between them (the router for discovery, "
                             "the tracker and the supervisor)")
         p.add_argument("--rate", type=float, default=30.0, help="realtime frame rate, Hz")
+        p.add_argument("--wire", action="store_true",
+                       help="real formation.wire messages, encoded and decoded (checked) by every role")
+        p.add_argument("--work", action="store_true",
+                       help="--wire plus the project's pure work: RobotBrain, Lab, Recorder (see above)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    a.wire = a.wire or a.work
+    if a.work and a.realtime:
+        ap.error("--work is lockstep only (realtime bodies move on the wall clock: the tracker's own loop)")
     if a.cmd == "role":
         global _DIRECT
         _DIRECT = a.direct
@@ -392,7 +538,7 @@ def main(argv=None):
         {"router": role_router, "tracker": role_tracker, "agent": role_agent,
          "supervisor": role_supervisor}[a.name](a)
         return 0
-    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct, a.realtime, a.rate, a.p2p)
+    res = measure(a.robots, a.frames, a.preset, a.generator, a.direct, a.realtime, a.rate, a.p2p, a.wire, a.work)
     if a.json:
         print(json.dumps(res))
     elif res.get("error"):
