@@ -64,11 +64,20 @@ class Recorder:
             return None
         c = np.asarray(cmd, dtype=float).reshape(m, 2)
         a = np.asarray(applied, dtype=bool)
-        differ = a & self.have_cmd[k] & np.any(r.cmd[k] != c, axis=1)
-        r.cmd[k, a] = c[a]
-        r.zeta[k, a] = c[a, 0]
+        had = self.have_cmd[k]
+        differ = None
+        # robots whose command message came first and differs from what was applied; the per-robot
+        # arrays only when the row differs at all (equal as lists: every element equal)
+        if had.any() and r.cmd[k].ravel().tolist() != c.ravel().tolist():
+            differ = a & had & np.any(r.cmd[k] != c, axis=1)
+        if a.all():
+            r.cmd[k] = c
+            r.zeta[k] = c[:, 0]
+        else:
+            r.cmd[k, a] = c[a]
+            r.zeta[k, a] = c[a, 0]
         self.have_applied[k] = a
-        if differ.any():
+        if differ is not None and differ.any():
             self.cmd_not_applied += int(differ.sum())
             return "cmd not as applied"
         return None
