@@ -13,6 +13,11 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@# what pip does for an installed package, for this editable one: bytecode written once (a shell with
+	@# PYTHONDONTWRITEBYTECODE=1 would compile every module on every start), and the P_form kernel
+	@# compiled into numba's cache (otherwise the first large run pays it)
+	$(BIN)/python -m compileall -q formation agents tracker supervisor bridge tools
+	$(BIN)/python -c "from formation import pform_kernel; print(f'P_form kernel compiled in {pform_kernel.warm():.1f} s')"
 	touch $(STAMP)
 
 # Small matrices everywhere: one BLAS thread avoids oversubscribing the 2 cores.

@@ -57,6 +57,16 @@ def _triangle(x, y, xr, yr, rigid, c, acc):
             _row(m - 2 - h, x, y, xr, yr, rigid, c, acc)
 
 
+def warm() -> float:
+    """Compile the kernel into numba's cache now (``make install`` calls it), so that the first large
+    run does not pay the compilation (about 20 s here); returns the seconds it took."""
+    import time
+    t = time.perf_counter()
+    pos = np.random.default_rng(0).random((3, 4, 2))
+    sum_squared_deltas(pos, pos)
+    return time.perf_counter() - t
+
+
 def sum_squared_deltas(ref_pos, meas_pos, rigid_distances=None):
     """``S_ij`` ``(P,)`` in ``np.triu_indices`` order, from ``(l, m, 2)`` references and measurements.
 
