@@ -131,6 +131,17 @@ def fleet_coupling(xi, receivers, senders, mask=None, neighbour_xi=None, slots=N
     if len(receivers) == 0:
         return np.zeros((m, 4))
     other = xi[senders] if neighbour_xi is None else neighbour_xi
+    if slots is not None and slots.size == len(receivers):
+        # every robot has exactly d in-edges, so robot i's are rows i*d .. i*d + d - 1 (sorted by
+        # receiver): xi_i broadcast against them, no gather of xi[receivers] nor of the slots
+        d = slots.shape[1]
+        diff = xi[:, None, :] - other.reshape(m, d, 4)
+        if mask is not None and not mask.all():
+            diff = np.where(mask.reshape(m, d)[:, :, None], diff, 0.0)
+        out = 0.0 + diff[:, 0]
+        for c in range(1, d):
+            out += diff[:, c]
+        return out
     diff = xi[receivers] - other
     if mask is not None and not mask.all():
         diff = np.where(mask[:, None], diff, 0.0)

@@ -144,13 +144,15 @@ def test_coupling_on_edge_slots_gives_the_bits_of_bincount(graph):
     recv, send = recv[order], send[order]
     slots = controller.edge_slots(recv, m)
     assert slots is not None
-    for _ in range(20):
+    # a regular graph (every robot the same in-degree) takes the broadcast path, the others the padded one
+    assert (slots.size == len(recv)) == (graph in ("ring", "directed-ring"))
+    for n in range(21):
         xi = rng.normal(0, 1, (m, 4))
         held = rng.normal(0, 1, (len(recv), 4))
         held[rng.random(held.shape) < 0.1] = -0.0
         xi[rng.random(xi.shape) < 0.1] = -0.0
         held[::5] = xi[recv[::5]]                    # exact cancellations
-        mask = rng.random(len(recv)) < 0.8
+        mask = [rng.random(len(recv)) < 0.8, np.ones(len(recv), bool), None][n % 3]
         want = controller.fleet_coupling(xi, recv, send, mask=mask, neighbour_xi=held)
         got = controller.fleet_coupling(xi, recv, send, mask=mask, neighbour_xi=held, slots=slots)
         assert got.tobytes() == want.tobytes()       # the same bits, the sign of every zero included
