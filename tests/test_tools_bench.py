@@ -55,6 +55,17 @@ def test_floor_work_is_lockstep_only():
     assert p.returncode == 2 and "lockstep only" in p.stderr
 
 
+def test_agent_loop_runs_every_brain_through_lockstep_frames():
+    p = subprocess.run([sys.executable, str(ROOT / "tools" / "agent_loop.py"), "--robots", "5", "--frames", "40",
+                        "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res["commands"] == 5 * 40                 # every robot's command of every frame, exactly once
+    per = res["us_per_agent_frame"]
+    assert all(per[s] > 0 for s in ("decode_pose", "on_pose", "decode_error", "on_error", "encode_cmd"))
+    assert abs(sum(per.values()) - res["total_us"]) < 1e-9
+
+
 def test_cpu_split_medians_of_repeated_runs():
     sys.path.insert(0, str(ROOT / "tools"))
     import cpu_split
