@@ -143,7 +143,7 @@ class RobotBrain:
     def _sense_row(self, k, p, ok):
         """:meth:`sense` of a one-row brain on floats; returns ``xi(k)`` as 4 floats.
 
-        The pending frame is kept as ``(k, [x, y, theta], xi, [r''_x, r''_y])`` (floats). A dropout
+        The pending frame is kept as ``(k, [x, y, theta], xi, [r''_x, r''_y], (cos, sin))`` (floats). A dropout
         after the first frame (dead reckoning through the body model) takes :meth:`sense` itself.
         """
         if not ok and self.est is not None:

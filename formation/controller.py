@@ -131,29 +131,27 @@ def fleet_coupling(xi, receivers, senders, mask=None, neighbour_xi=None, slots=N
     if len(receivers) == 0:
         return np.zeros((m, 4))
     other = xi[senders] if neighbour_xi is None else neighbour_xi
+    masked = mask is not None and not mask.all()
     if slots is not None and slots.size == len(receivers):
         # every robot has exactly d in-edges, so robot i's are rows i*d .. i*d + d - 1 (sorted by
         # receiver): xi_i broadcast against them, no gather of xi[receivers] nor of the slots
         d = slots.shape[1]
-        diff = xi[:, None, :] - other.reshape(m, d, 4)
-        if mask is not None and not mask.all():
-            diff = np.where(mask.reshape(m, d)[:, :, None], diff, 0.0)
-        out = 0.0 + diff[:, 0]
-        for c in range(1, d):
-            out += diff[:, c]
-        return out
-    diff = xi[receivers] - other
-    if mask is not None and not mask.all():
-        diff = np.where(mask[:, None], diff, 0.0)
-    if slots is not None:
+        terms = xi[:, None, :] - other.reshape(m, d, 4)               # (m, d, 4)
+        if masked:
+            terms = np.where(mask.reshape(m, d)[:, :, None], terms, 0.0)
+    else:
+        diff = xi[receivers] - other
+        if masked:
+            diff = np.where(mask[:, None], diff, 0.0)
+        if slots is None:
+            out = np.empty((m, 4))
+            for c in range(4):
+                out[:, c] = np.bincount(receivers, weights=diff[:, c], minlength=m)
+            return out
         terms = np.concatenate([diff, np.zeros((1, 4))])[slots]      # (m, d, 4)
-        out = 0.0 + terms[:, 0]
-        for c in range(1, terms.shape[1]):
-            out += terms[:, c]
-        return out
-    out = np.empty((m, 4))
-    for c in range(4):
-        out[:, c] = np.bincount(receivers, weights=diff[:, c], minlength=m)
+    out = 0.0 + terms[:, 0]
+    for c in range(1, terms.shape[1]):
+        out += terms[:, c]
     return out
 
 

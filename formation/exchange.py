@@ -238,7 +238,6 @@ class NeighbourErrors:
         self.used[edges] = s
         return arrive
 
-
     def take_one(self, e, s, xi):
         """:meth:`take` on the one edge ``e`` (an agent's), with ``xi`` 4 floats; returns whether kept."""
         if self.loss <= 0:

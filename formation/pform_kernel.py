@@ -59,7 +59,7 @@ def _triangle(x, y, xr, yr, rigid, c, acc):
 
 def warm() -> float:
     """Compile the kernel into numba's cache now (``make install`` calls it), so that the first large
-    run does not pay the compilation (about 20 s here); returns the seconds it took."""
+    run does not pay the compilation (about 2 s here); returns the seconds it took."""
     import time
     t = time.perf_counter()
     pos = np.random.default_rng(0).random((3, 4, 2))

@@ -125,4 +125,3 @@ def step_one(pose, v, omega, dt, wheel_speed_max=WHEEL_SPEED_MAX, axle_length=AX
         y_new = y + chord * float(np.sin(mid))
     th_wrapped = np.pi - float(np.mod(np.pi - th_new, 2.0 * np.pi))
     return [x_new, y_new, th_wrapped], v, omega
-

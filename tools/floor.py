@@ -148,17 +148,9 @@ def role_agent(a):
     state = {"pose": -1, "next": 0}
     got = {}                                  # frame -> neighbours' errors in
 
+    me = i + 1
     if a.wire:
         from formation import wire
-        me, xi, pose = i + 1, (0.1, 0.2, 0.3, 0.4), (0.1, 0.2, 0.3)
-        pose_frame = lambda smp: wire.decode_pose(smp.payload.to_bytes(), WIRE_RUN, me, a.frames)[0]  # noqa: E731
-        err_frame = lambda smp, j: wire.decode_exchange(smp.payload.to_bytes(), WIRE_RUN, j + 1, a.frames)[0]  # noqa: E731
-        error_msg = lambda k: wire.encode_error(WIRE_RUN, k, me, xi, time.time())  # noqa: E731
-        cmd_msg = lambda k: wire.encode_cmd(WIRE_RUN, k, me, 0.1, 0.2, pose, xi, time.time())  # noqa: E731
-    else:
-        pose_frame, err_frame = _frame, (lambda smp, _j: _frame(smp))
-        error_msg = (lambda k: _payload(k, sz["error"]))  # noqa: E731
-        cmd_msg = (lambda k: _payload(k, sz["cmd"]))  # noqa: E731
     if a.work:
         from agents.robot import RobotBrain
         brain = RobotBrain(_scenario(a), i, a.realtime)
@@ -191,6 +183,16 @@ def role_agent(a):
         token = s.liveliness().declare_token(f"formation/{FLEET}/alive/agent/{i + 1}")
         _wait_end(s, (*s_pose, *s_err, token, err_pub, cmd_pub))
         return
+    if a.wire:
+        xi, pose = (0.1, 0.2, 0.3, 0.4), (0.1, 0.2, 0.3)
+        pose_frame = lambda smp: wire.decode_pose(smp.payload.to_bytes(), WIRE_RUN, me, a.frames)[0]  # noqa: E731
+        err_frame = lambda smp, j: wire.decode_exchange(smp.payload.to_bytes(), WIRE_RUN, j + 1, a.frames)[0]  # noqa: E731
+        error_msg = lambda k: wire.encode_error(WIRE_RUN, k, me, xi, time.time())  # noqa: E731
+        cmd_msg = lambda k: wire.encode_cmd(WIRE_RUN, k, me, 0.1, 0.2, pose, xi, time.time())  # noqa: E731
+    else:
+        pose_frame, err_frame = _frame, (lambda smp, _j: _frame(smp))
+        error_msg = (lambda k: _payload(k, sz["error"]))  # noqa: E731
+        cmd_msg = (lambda k: _payload(k, sz["cmd"]))  # noqa: E731
 
     def try_cmd():
         k = state["next"]
@@ -227,13 +229,9 @@ def role_agent(a):
 def role_supervisor(a):
     s = _session(a.endpoint)
     n = [0]
-    on_truth, on_cmd = (lambda _s: n.__setitem__(0, n[0] + 1)), (lambda _s: None)
+    m, frames = a.robots, a.frames
     if a.wire:
         from formation import wire
-        m, frames = a.robots, a.frames
-        on_truth = lambda smp: wire.decode_truth(smp.payload.to_bytes(), WIRE_RUN, m, frames)  # noqa: E731
-        on_cmd = lambda smp: wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m,  # noqa: E731
-                                                frames)
     if a.work:
         from supervisor.recorder import Recorder
         rec, lock = Recorder(_scenario(a)), threading.Lock()
@@ -247,6 +245,12 @@ def role_supervisor(a):
             i, k, v, w, p, x, _ts = wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m, frames)
             with lock:
                 rec.on_cmd(i, k, v, w, p, x)
+    elif a.wire:
+        on_truth = lambda smp: wire.decode_truth(smp.payload.to_bytes(), WIRE_RUN, m, frames)  # noqa: E731
+        on_cmd = lambda smp: wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m,  # noqa: E731
+                                                frames)
+    else:
+        on_truth, on_cmd = (lambda _s: n.__setitem__(0, n[0] + 1)), (lambda _s: None)
     subs = [s.declare_subscriber(f"formation/{FLEET}/truth", _cb(on_truth)),
             s.declare_subscriber(f"formation/{FLEET}/robot/*/cmd", _cb(on_cmd))]
     token = s.liveliness().declare_token(f"formation/{FLEET}/alive/supervisor/0")
@@ -282,8 +286,36 @@ def role_tracker(a):
     if a.wire:
         import numpy as np
         from formation import wire
-        q, ok = np.full((m, 3), 0.1), np.ones(m, bool)
         c = np.full((m, 2), 0.1)
+    if a.work:
+        from tracker.lab import Lab
+        lab = Lab(_scenario(a))
+        v, w, have = np.zeros(m), np.zeros(m), np.zeros(m, bool)
+        frame, work_lock = [None], threading.Lock()
+
+        def publish(k):
+            ts = time.time()
+            frame[0] = f = lab.frame(k)
+            zl, okl = f[1].tolist(), f[2].tolist()
+            for i in range(m):
+                pubs[i].put(wire.encode_pose(WIRE_RUN, k, i + 1, zl[i], okl[i], ts))
+
+        def cmd_frame(smp):
+            """Take the command; the m-th of frame k sends the truth of k and steps the bodies."""
+            i, k, vi, wi, _p, _x, _ts = wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(),
+                                                           WIRE_RUN, m, frames)
+            with work_lock:
+                if k != state["k"] or have[i]:
+                    return -1
+                have[i], v[i], w[i] = True, vi, wi
+                if have.all():
+                    c[:, 0], c[:, 1] = v, w
+                    truth.put(wire.encode_truth(WIRE_RUN, k, *frame[0], time.time(), c, have))
+                    lab.step(v, w)
+                    have[:] = False
+            return k
+    elif a.wire:
+        q, ok = np.full((m, 3), 0.1), np.ones(m, bool)
         cmd_frame = lambda smp: wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(), WIRE_RUN, m,  # noqa: E731
                                                    frames)[1]
 
@@ -292,33 +324,6 @@ def role_tracker(a):
             for i in range(m):
                 pubs[i].put(wire.encode_pose(WIRE_RUN, k, i + 1, (0.1, 0.2, 0.3), True, ts))
             truth.put(wire.encode_truth(WIRE_RUN, k, q, q, ok, ts, c, ok))
-        if a.work:
-            from tracker.lab import Lab
-            lab = Lab(_scenario(a))
-            v, w, have = np.zeros(m), np.zeros(m), np.zeros(m, bool)
-            frame, work_lock = [None], threading.Lock()
-
-            def publish(k):
-                ts = time.time()
-                frame[0] = f = lab.frame(k)
-                zl, okl = f[1].tolist(), f[2].tolist()
-                for i in range(m):
-                    pubs[i].put(wire.encode_pose(WIRE_RUN, k, i + 1, zl[i], okl[i], ts))
-
-            def cmd_frame(smp):
-                """Take the command; the m-th of frame k sends the truth of k and steps the bodies."""
-                i, k, vi, wi, _p, _x, _ts = wire.decode_cmd_on(str(smp.key_expr), smp.payload.to_bytes(),
-                                                               WIRE_RUN, m, frames)
-                with work_lock:
-                    if k != state["k"] or have[i]:
-                        return -1
-                    have[i], v[i], w[i] = True, vi, wi
-                    if have.all():
-                        c[:, 0], c[:, 1] = v, w
-                        truth.put(wire.encode_truth(WIRE_RUN, k, *frame[0], time.time(), c, have))
-                        lab.step(v, w)
-                        have[:] = False
-                return k
     else:
         cmd_frame = _frame
 
@@ -450,7 +455,7 @@ def measure(robots, frames=600, preset=None, generator="ring", direct=False, rea
     base = [sys.executable, os.path.abspath(__file__), "role", "--endpoint", endpoint, "--robots", str(robots),
             "--frames", str(frames)] + (["--preset", preset] if preset else ["--generator", generator]) + (
             ["--direct"] if direct else []) + (["--realtime", "--rate", str(rate)] if realtime else []) + (
-            ["--p2p"] if p2p else []) + (["--wire"] if wire or work else []) + (
+            ["--p2p"] if p2p else []) + (["--wire"] if wire else []) + (
             ["--work"] if work else [])
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     procs = [subprocess.Popen(base + ["--name", "router"], env=env, stdin=subprocess.DEVNULL)]
